@@ -1,0 +1,1 @@
+"""A MuJoCo quadruped on flat and rough terrain, registered with Gymnasium."""
