@@ -116,7 +116,13 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         camera_name: str | None = "track",
     ):
         _validate_arguments(
-            terrain, terrain_amplitude, terrain_cell_size, max_episode_steps, frame_skip, min_torso_height, max_tilt,
+            terrain,
+            terrain_amplitude,
+            terrain_cell_size,
+            max_episode_steps,
+            frame_skip,
+            min_torso_height,
+            max_tilt,
             reset_noise_scale,
         )
         EzPickle.__init__(
@@ -211,7 +217,9 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             write_heights(self.model, self.terrain_layout, self.terrain_heights)
             self._upload_terrain_to_renderers()
             ground = max(
-                max_height_near(self.terrain_layout, self.terrain_heights, x, y, radius=FOOT_RADIUS + self.terrain_layout.cell_size)
+                max_height_near(
+                    self.terrain_layout, self.terrain_heights, x, y, radius=FOOT_RADIUS + self.terrain_layout.cell_size
+                )
                 for x, y in self._foot_xy_at_reset
             )
         noise = self.reset_noise_scale
@@ -294,7 +302,15 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         data = self.data
         foot_forces = data.cfrc_ext[self._shin_ids, 3:]
         raw = np.concatenate(
-            (data.qpos[:3], orientation, data.qvel[:6], data.qpos[7:], data.qvel[6:], foot_forces.ravel(), previous_joint_angles)
+            (
+                data.qpos[:3],
+                orientation,
+                data.qvel[:6],
+                data.qpos[7:],
+                data.qvel[6:],
+                foot_forces.ravel(),
+                previous_joint_angles,
+            )
         )
         return (raw * self._inverse_scales).astype(np.float32)
 
