@@ -9,20 +9,20 @@ from gymnasium.envs.registration import register
 
 from quadruped_env.quadruped import QuadrupedEnv
 
-#: T_max of the paper's reward and the TimeLimit of both registrations.
+#: T_max of the paper's reward (the env's ``episode_length``) and the TimeLimit of both registrations.
 MAX_EPISODE_STEPS = 1000
 
 register(
     id="QuadrupedFlat-v0",
     entry_point="quadruped_env.quadruped:QuadrupedEnv",
     max_episode_steps=MAX_EPISODE_STEPS,
-    kwargs={"terrain": "flat"},
+    kwargs={"terrain": "flat", "episode_length": MAX_EPISODE_STEPS},
 )
 register(
     id="QuadrupedRough-v0",
     entry_point="quadruped_env.quadruped:QuadrupedEnv",
     max_episode_steps=MAX_EPISODE_STEPS,
-    kwargs={"terrain": "rough"},
+    kwargs={"terrain": "rough", "episode_length": MAX_EPISODE_STEPS},
 )
 
 __all__ = ["MAX_EPISODE_STEPS", "QuadrupedEnv"]

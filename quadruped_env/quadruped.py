@@ -60,7 +60,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
     **Episode end**: ``terminated`` when the robot falls (torso lower than ``min_torso_height`` above the ground
     beneath it, or roll or pitch beyond ``max_tilt``) or when the physics diverges
-    (``info["physics_diverged"]``); ``truncated`` after ``max_episode_steps`` steps (T_max of the reward).
+    (``info["physics_diverged"]``); ``truncated`` after ``episode_length`` steps (T_max of the reward).
 
     **Terrain-invariant metrics** in ``info`` every step: ``x_distance`` (m along x since reset),
     ``forward_velocity`` (m/s), ``fell`` (bool), ``energy`` (J of mechanical work by the actuators since reset,
@@ -70,8 +70,9 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
     :param terrain: "flat" (the training ground, a plane) or "rough" (a random height field, new on each reset)
     :param terrain_amplitude: rough terrain only: cell elevations are uniform in [0, amplitude] (m)
     :param terrain_cell_size: rough terrain only: side of a height-field cell (m)
-    :param max_episode_steps: T_max, used by the survival term and for truncation; when made with
-        ``gym.make``, the registration's (or ``gym.make``'s) ``max_episode_steps`` takes precedence
+    :param episode_length: T_max of the survival term; the env truncates its episodes after this many steps.
+        The registrations' TimeLimit (``max_episode_steps``) is the same 1000 steps. Change the episode length
+        with this keyword: ``gym.make(id, max_episode_steps=N)`` reaches only the TimeLimit wrapper, not the env.
     :param frame_skip: physics steps per control step
     :param forward_reward_weight: weight of v_x in the reward
     :param survival_reward_weight: weight of T_s / T_max
@@ -97,7 +98,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         terrain: str = "flat",
         terrain_amplitude: float = 0.05,
         terrain_cell_size: float = 0.1,
-        max_episode_steps: int = 1000,
+        episode_length: int = 1000,
         frame_skip: int = 4,
         forward_reward_weight: float = 75.0,
         survival_reward_weight: float = 25.0,
@@ -119,14 +120,14 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             terrain,
             terrain_amplitude,
             terrain_cell_size,
-            max_episode_steps,
+            episode_length,
             frame_skip,
             min_torso_height,
             max_tilt,
             reset_noise_scale,
         )
         EzPickle.__init__(
-            self, terrain, terrain_amplitude, terrain_cell_size, max_episode_steps, frame_skip, forward_reward_weight,
+            self, terrain, terrain_amplitude, terrain_cell_size, episode_length, frame_skip, forward_reward_weight,
             survival_reward_weight, z_deviation_cost_weight, y_deviation_cost_weight, roll_cost_weight,
             pitch_cost_weight, joint_change_cost_weight, terminate_when_fallen, min_torso_height, max_tilt,
             reset_noise_scale, render_mode, width, height, camera_name,
@@ -142,7 +143,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             pitch=pitch_cost_weight,
             joint_change=joint_change_cost_weight,
         )
-        self._default_max_episode_steps = max_episode_steps
+        self.episode_length = episode_length
         self.terminate_when_fallen = terminate_when_fallen
         self.min_torso_height = min_torso_height
         self.max_tilt = max_tilt
@@ -191,13 +192,6 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         feet = [self.model.geom(f"{leg}_foot").id for leg in LEG_NAMES]
         lowest = min(data.geom_xpos[foot][2] for foot in feet) - FOOT_RADIUS
         return float(data.qpos[2] - lowest), [(float(data.geom_xpos[f][0]), float(data.geom_xpos[f][1])) for f in feet]
-
-    @property
-    def max_episode_steps(self) -> int:
-        """T_max: the registration's (or ``gym.make``'s) episode length, else the constructor's."""
-        if self.spec is not None and self.spec.max_episode_steps is not None:
-            return self.spec.max_episode_steps
-        return self._default_max_episode_steps
 
     def ground_height(self, x: float, y: float) -> float:
         """
@@ -257,7 +251,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         time_before = data.time
         self._step_mujoco_simulation(action, self.frame_skip)
         self._steps += 1
-        truncated = self._steps >= self.max_episode_steps
+        truncated = self._steps >= self.episode_length
         if self._physics_diverged(time_before):
             return self._diverged_step(truncated)
 
@@ -272,7 +266,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             self.reward_weights,
             forward_velocity,
             self._steps,
-            self.max_episode_steps,
+            self.episode_length,
             z - self._start_z,
             y - self._start_xy[1],
             roll,
@@ -355,7 +349,7 @@ def _validate_arguments(
     terrain: str,
     terrain_amplitude: float,
     terrain_cell_size: float,
-    max_episode_steps: int,
+    episode_length: int,
     frame_skip: int,
     min_torso_height: float,
     max_tilt: float,
@@ -367,8 +361,8 @@ def _validate_arguments(
         raise ValueError(f"terrain_amplitude={terrain_amplitude} must be >= 0")
     if not terrain_cell_size > 0:
         raise ValueError(f"terrain_cell_size={terrain_cell_size} must be > 0")
-    if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps={max_episode_steps} must be >= 1")
+    if episode_length < 1:
+        raise ValueError(f"episode_length={episode_length} must be >= 1")
     if frame_skip < 1:
         raise ValueError(f"frame_skip={frame_skip} must be >= 1")
     if not min_torso_height >= 0:
