@@ -58,7 +58,7 @@ def roll_pitch_yaw(quaternion: np.ndarray) -> tuple[float, float, float]:
     :param quaternion: (w, x, y, z), MuJoCo's convention
     :return: roll, pitch, yaw in radians
     """
-    w, x, y, z = (float(q) for q in quaternion)
+    w, x, y, z = quaternion.tolist()
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

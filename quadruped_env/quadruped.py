@@ -28,10 +28,9 @@ LEG_NAMES = ("fl", "fr", "rl", "rr")
 TERRAINS = ("flat", "rough")
 PHYSICS_TIMESTEP = 0.005  # s, as in assets/quadruped.xml
 # MuJoCo resets the simulation (a silent teleport) when it meets one of these; we end the episode instead.
-DIVERGENCE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQACC,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQPOS,
+DIVERGENCE_WARNINGS = tuple(
+    int(kind)
+    for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 )
 FOOT_RADIUS = 0.02  # m, as in assets/quadruped.xml
 SPAWN_CLEARANCE = 0.005  # m between the lowest foot and the highest ground under the robot at reset
@@ -164,7 +163,8 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         self.total_mass = float(self.model.body_subtreemass[self.model.body("torso").id])
         self.terrain_heights = np.zeros((1, 1))
         self._inverse_scales = 1.0 / observation_divisors()
-        self._shin_ids = [self.model.body(f"{leg}_shin").id for leg in LEG_NAMES]
+        self._shin_rows = _as_slice([self.model.body(f"{leg}_shin").id for leg in LEG_NAMES])
+        self._control_dt = self.dt
         self._stand_height, self._foot_xy_at_reset = self._standing_pose()
         self._last_observation = np.zeros(OBSERVATION_SIZE, dtype=np.float32)
         self._steps = 0
@@ -246,55 +246,53 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = _checked_action(action, self.model.nu)
         data = self.data
-        previous_joint_angles = data.qpos[7:].copy()
-        x_before = float(data.qpos[0])
+        qpos = data.qpos
+        previous_joint_angles = qpos[7:].copy()
+        x_before = qpos[0]
         time_before = data.time
         self._step_mujoco_simulation(action, self.frame_skip)
         self._steps += 1
         truncated = self._steps >= self.episode_length
-        if self._physics_diverged(time_before):
+        orientation = roll_pitch_yaw(qpos[3:7])
+        observation = self._observation(previous_joint_angles, orientation)
+        if self._physics_diverged(time_before) or not math.isfinite(observation.sum()):
             return self._diverged_step(truncated)
 
-        qpos = data.qpos
-        roll, pitch, yaw = roll_pitch_yaw(qpos[3:7])
-        x, y, z = float(qpos[0]), float(qpos[1]), float(qpos[2])
-        forward_velocity = (x - x_before) / self.dt
-        self._energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum()) * self.dt
+        roll, pitch, _ = orientation
+        x, y, z = qpos[0], qpos[1], qpos[2]
+        forward_velocity = float(x - x_before) / self._control_dt
+        self._energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum()) * self._control_dt
+        self._x_distance = float(x) - self._start_xy[0]
         fell = z - self.ground_height(x, y) < self.min_torso_height or abs(roll) > self.max_tilt or abs(pitch) > self.max_tilt
-
         terms = reward_terms(
             self.reward_weights,
             forward_velocity,
             self._steps,
             self.episode_length,
-            z - self._start_z,
-            y - self._start_xy[1],
+            float(z) - self._start_z,
+            float(y) - self._start_xy[1],
             roll,
             pitch,
             qpos[7:],
             previous_joint_angles,
         )
-        reward = sum(terms.values())
-        self._x_distance = x - self._start_xy[0]
-        observation = self._observation(previous_joint_angles, (roll, pitch, yaw))
         self._last_observation = observation
         info = {
             **terms,
-            "x_position": x,
-            "y_position": y,
+            "x_position": float(x),
+            "y_position": float(y),
             "x_distance": self._x_distance,
             "forward_velocity": forward_velocity,
-            "fell": fell,
+            "fell": bool(fell),
             "energy": self._energy,
             "physics_diverged": False,
         }
         if self.render_mode == "human":
             self.render()
-        return observation, reward, fell and self.terminate_when_fallen, truncated, info
+        return observation, sum(terms.values()), bool(fell) and self.terminate_when_fallen, truncated, info
 
     def _observation(self, previous_joint_angles: np.ndarray, orientation: tuple[float, float, float]) -> np.ndarray:
         data = self.data
-        foot_forces = data.cfrc_ext[self._shin_ids, 3:]
         raw = np.concatenate(
             (
                 data.qpos[:3],
@@ -302,20 +300,18 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
                 data.qvel[:6],
                 data.qpos[7:],
                 data.qvel[6:],
-                foot_forces.ravel(),
+                data.cfrc_ext[self._shin_rows, 3:].ravel(),  # world-frame force part of [torque, force]
                 previous_joint_angles,
             )
         )
         return (raw * self._inverse_scales).astype(np.float32)
 
     def _physics_diverged(self, time_before: float) -> bool:
-        # On a blow-up MuJoCo calls mj_resetData (time goes back to 0) and counts a warning.
-        if self.data.time < time_before:
+        # On a blow-up MuJoCo calls mj_resetData (time restarts from 0) and then counts a warning.
+        if self.data.time < time_before + 0.5 * self._control_dt:
             return True
-        warning = self.data.warning
-        if any(warning[kind].number for kind in DIVERGENCE_WARNINGS):
-            return True
-        return not (math.isfinite(self.data.qpos.sum()) and math.isfinite(self.data.qvel.sum()))
+        warnings = self.data.warning.number.tolist()
+        return any(warnings[kind] for kind in DIVERGENCE_WARNINGS)
 
     def _diverged_step(self, truncated: bool) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """End the episode on the last finite observation, with a zero reward, rather than teleport."""
@@ -328,6 +324,14 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             "physics_diverged": True,
         }
         return self._last_observation.copy(), 0.0, True, truncated, info
+
+
+def _as_slice(indices: list[int]) -> slice | list[int]:
+    """An evenly spaced index list as a slice (numpy's basic indexing is several times faster than fancy)."""
+    step = indices[1] - indices[0]
+    if step > 0 and indices == list(range(indices[0], indices[-1] + 1, step)):
+        return slice(indices[0], indices[-1] + 1, step)
+    return indices
 
 
 def _checked_action(action: Any, n_actuators: int) -> np.ndarray:

@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import quadruped_env
+from quadruped_env.gaits import open_loop_trot
 from quadruped_env.observation import OBSERVATION_SCALES, roll_pitch_yaw
 from quadruped_env.reward import REWARD_TERMS
 from quadruped_env.terrain import HFIELD_NAME
@@ -19,16 +20,6 @@ from quadruped_env.terrain import HFIELD_NAME
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 ENV_IDS = ("QuadrupedFlat-v0", "QuadrupedRough-v0")
-TROT_PHASES = np.array([0.0, np.pi, np.pi, 0.0])  # fl, fr, rl, rr: diagonal pairs in phase
-
-
-def open_loop_trot(time: float, frequency: float = 2.5, hip_amplitude: float = 0.2, knee_amplitude: float = 0.5):
-    """Sinusoidal joint targets of a trot: hips swing, knees fold during the swing half of each leg's cycle."""
-    phase = 2 * np.pi * frequency * time + TROT_PHASES
-    action = np.empty(8)
-    action[0::2] = hip_amplitude * np.sin(phase)
-    action[1::2] = -knee_amplitude * np.maximum(0.0, np.cos(phase))
-    return action
 
 
 def rollout(env, policy, n_steps: int, seed: int = 0):
