@@ -110,7 +110,8 @@ class CEMDDPG(CEMTD3):
             n_steps=n_steps,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
+            # Use only one critic (on a copy: the caller's dict is left as it was)
+            policy_kwargs={"n_critics": 1, **(policy_kwargs or {})},
             verbose=verbose,
             seed=seed,
             device=device,
@@ -120,10 +121,6 @@ class CEMDDPG(CEMTD3):
             target_noise_clip=0.0,
             _init_setup_model=False,
         )
-
-        # Use only one critic
-        if "n_critics" not in self.policy_kwargs:
-            self.policy_kwargs["n_critics"] = 1
 
         if _init_setup_model:
             self._setup_model()

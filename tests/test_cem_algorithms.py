@@ -1,0 +1,483 @@
+"""SB3-contract tests for CEMTD3 and CEMDDPG at tiny budgets (Pendulum-v1 cut to 20-step episodes)."""
+
+import os
+import pathlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.td3.policies import TD3Policy
+
+from sb3_cem import CEMDDPG, CEMTD3
+
+ALGOS = [CEMTD3, CEMDDPG]
+EPISODE_STEPS = 20
+POP_SIZE = 4
+GENERATION_STEPS = POP_SIZE * EPISODE_STEPS
+TINY = dict(
+    pop_size=POP_SIZE,
+    n_grad=2,
+    learning_starts=40,
+    batch_size=16,
+    buffer_size=10_000,
+    policy_kwargs=dict(net_arch=[16, 16]),
+)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def short_pendulum() -> gym.Env:
+    return gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS)
+
+
+def make_model(algo, seed=0, **kwargs):
+    return algo("MlpPolicy", short_pendulum(), seed=seed, **{**TINY, **kwargs})
+
+
+def assert_same_state_dict(first: dict, second: dict) -> None:
+    assert first.keys() == second.keys()
+    for key in first:
+        assert th.equal(first[key], second[key]), key
+
+
+def assert_same_cem(first, second) -> None:
+    for key in ("mean", "cov", "elite"):
+        np.testing.assert_array_equal(getattr(first, key), getattr(second, key))
+    assert first.damp == second.damp
+    assert first.generation == second.generation
+    assert first.rng.bit_generator.state == second.rng.bit_generator.state
+
+
+class StepCounter(BaseCallback):
+    """Counts callback events; returns False from on_step after ``stop_after`` steps."""
+
+    def __init__(self, stop_after: int | None = None):
+        super().__init__()
+        self.stop_after = stop_after
+        self.steps = self.training_starts = self.training_ends = self.rollouts = 0
+        self.seen_locals: set[str] = set()
+
+    def _on_training_start(self) -> None:
+        self.training_starts += 1
+
+    def _on_rollout_start(self) -> None:
+        self.rollouts += 1
+
+    def _on_step(self) -> bool:
+        self.steps += 1
+        self.seen_locals.update(self.locals)
+        return self.stop_after is None or self.steps < self.stop_after
+
+    def _on_training_end(self) -> None:
+        self.training_ends += 1
+
+
+# ---------------------------------------------------------------- save / load
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_round_trip_is_exact(algo, tmp_path):
+    model = make_model(algo).learn(3 * GENERATION_STEPS)
+    assert model.cem.generation == 3 and model._n_critic_updates > 0
+    model.save(tmp_path / "model.zip")
+    loaded = algo.load(tmp_path / "model.zip", env=short_pendulum())
+
+    assert_same_state_dict(model.policy.state_dict(), loaded.policy.state_dict())
+    assert_same_cem(model.cem, loaded.cem)
+    np.testing.assert_array_equal(model.best_individual, loaded.best_individual)
+    assert loaded.best_fitness == model.best_fitness
+    assert loaded.num_timesteps == model.num_timesteps
+    saved_optimizer, loaded_optimizer = model.critic.optimizer.state_dict(), loaded.critic.optimizer.state_dict()
+    for index, state in saved_optimizer["state"].items():
+        assert th.equal(state["exp_avg"], loaded_optimizer["state"][index]["exp_avg"])
+
+    observations = np.stack([short_pendulum().observation_space.sample() for _ in range(5)])
+    np.testing.assert_array_equal(model.predict(observations)[0], loaded.predict(observations)[0])
+    np.testing.assert_array_equal(
+        model.predict(observations, use_best_individual=True)[0],
+        loaded.predict(observations, use_best_individual=True)[0],
+    )
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_load_keeps_the_saved_cem_instead_of_a_fresh_one(algo, tmp_path):
+    model = make_model(algo).learn(2 * GENERATION_STEPS)
+    model.save(tmp_path / "model")
+    fresh = make_model(algo)
+    loaded = algo.load(tmp_path / "model")
+    assert loaded.cem.generation == 2
+    assert not np.array_equal(loaded.cem.mean, fresh.cem.mean)
+    np.testing.assert_array_equal(loaded.cem.mean, model.cem.mean)
+    # The mean actor is the loaded CEM mean, not the initial actor.
+    actor_vector = th.nn.utils.parameters_to_vector(loaded.actor.parameters()).detach().numpy()
+    np.testing.assert_array_equal(actor_vector, model.cem.mean.astype(np.float32))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_learns_again_after_load(algo, tmp_path):
+    model = make_model(algo).learn(2 * GENERATION_STEPS)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = algo.load(tmp_path / "model.zip", env=short_pendulum())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert loaded.replay_buffer.size() == model.replay_buffer.size() == 2 * GENERATION_STEPS
+
+    mean_before = loaded.cem.mean.copy()
+    critic_before = [parameter.clone() for parameter in loaded.critic.parameters()]
+    loaded.learn(2 * GENERATION_STEPS, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 4 * GENERATION_STEPS
+    assert loaded.cem.generation == 4
+    assert loaded.replay_buffer.size() == 4 * GENERATION_STEPS
+    assert not np.array_equal(loaded.cem.mean, mean_before)
+    assert any(not th.equal(a, b) for a, b in zip(critic_before, loaded.critic.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_policy_save_load(algo, tmp_path):
+    model = make_model(algo).learn(2 * GENERATION_STEPS)
+    observations = np.stack([short_pendulum().observation_space.sample() for _ in range(4)])
+    model.policy.save(tmp_path / "policy.pkl")
+    policy = TD3Policy.load(tmp_path / "policy.pkl")
+    np.testing.assert_array_equal(policy.predict(observations)[0], model.predict(observations)[0])
+
+    model.best_policy().save(tmp_path / "best_policy.pkl")
+    best = TD3Policy.load(tmp_path / "best_policy.pkl")
+    best_actions = best.predict(observations)[0]
+    np.testing.assert_array_equal(best_actions, model.predict(observations, use_best_individual=True)[0])
+    assert not np.array_equal(best_actions, policy.predict(observations)[0])
+
+
+# ---------------------------------------------------------------- atomic save, corrupt files
+
+
+def test_crash_mid_save_leaves_the_previous_file_intact(tmp_path, monkeypatch):
+    import stable_baselines3.common.base_class as base_class
+
+    model = make_model(CEMTD3).learn(GENERATION_STEPS)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    saved_bytes = path.read_bytes()
+
+    def crash_half_way(save_path, *args, **kwargs):
+        with open(save_path, "wb") as file:
+            file.write(b"PK\x03\x04 half an archive")
+        raise KeyboardInterrupt("simulated crash mid-save")
+
+    monkeypatch.setattr(base_class, "save_to_zip_file", crash_half_way)
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    with pytest.raises(KeyboardInterrupt):
+        model.save(path)
+
+    assert path.read_bytes() == saved_bytes
+    assert sorted(os.listdir(tmp_path)) == ["model.zip"]  # no temporary file left behind
+    monkeypatch.undo()
+    assert CEMTD3.load(path).cem.generation == 1
+
+
+def test_save_appends_zip_like_sb3_and_replaces_atomically(tmp_path):
+    model = make_model(CEMTD3)
+    model.save(tmp_path / "model")
+    first = (tmp_path / "model.zip").read_bytes()
+    model.learn(GENERATION_STEPS)
+    model.save(tmp_path / "model")
+    assert (tmp_path / "model.zip").read_bytes() != first
+    assert sorted(os.listdir(tmp_path)) == ["model.zip"]
+    assert CEMTD3.load(tmp_path / "model").cem.generation == 1
+
+
+def test_truncated_file_raises_an_error_naming_it(tmp_path):
+    path = tmp_path / "model.zip"
+    make_model(CEMTD3).save(path)
+    content = path.read_bytes()
+    path.write_bytes(content[: len(content) // 2])
+    with pytest.raises(ValueError, match=str(path)):
+        CEMTD3.load(path)
+
+
+def test_corrupt_member_raises_an_error_naming_the_file(tmp_path):
+    path = tmp_path / "model.zip"
+    make_model(CEMTD3).save(path)
+    content = bytearray(path.read_bytes())
+    # Flip bytes inside the first member's data, leaving the zip directory intact.
+    for offset in range(200, 260):
+        content[offset] ^= 0xFF
+    path.write_bytes(bytes(content))
+    with pytest.raises(ValueError, match=str(path)):
+        CEMTD3.load(path)
+
+
+# ---------------------------------------------------------------- predict, determinism
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_predict_shapes_for_single_and_vectorised_observations(algo):
+    model = make_model(algo).learn(GENERATION_STEPS)
+    space = short_pendulum().observation_space
+    single, _ = model.predict(space.sample())
+    batch, _ = model.predict(np.stack([space.sample() for _ in range(7)]))
+    best_batch, _ = model.predict(np.stack([space.sample() for _ in range(7)]), use_best_individual=True)
+    assert single.shape == (1,)
+    assert batch.shape == best_batch.shape == (7, 1)
+    assert np.all(np.abs(batch) <= 2.0)  # Pendulum's torque bound
+
+
+def test_predict_with_best_individual_before_learning_is_an_error():
+    with pytest.raises(ValueError, match="learn"):
+        make_model(CEMTD3).predict(np.zeros(3, dtype=np.float32), use_best_individual=True)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_same_seed_gives_bitwise_identical_runs(algo):
+    first = make_model(algo, seed=3).learn(3 * GENERATION_STEPS)
+    second = make_model(algo, seed=3).learn(3 * GENERATION_STEPS)
+    other = make_model(algo, seed=4).learn(3 * GENERATION_STEPS)
+    assert_same_state_dict(first.policy.state_dict(), second.policy.state_dict())
+    assert_same_cem(first.cem, second.cem)
+    np.testing.assert_array_equal(first.replay_buffer.observations, second.replay_buffer.observations)
+    assert not np.array_equal(first.cem.mean, other.cem.mean)
+
+
+# ---------------------------------------------------------------- callbacks, logging
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_callback_sees_every_env_step_with_sb3_locals(algo):
+    counter = StepCounter()
+    model = make_model(algo).learn(2 * GENERATION_STEPS, callback=counter)
+    assert counter.steps == model.num_timesteps == 2 * GENERATION_STEPS
+    assert counter.training_starts == counter.training_ends == 1
+    assert counter.rollouts == 2  # one rollout per generation
+    assert {"new_obs", "rewards", "dones", "infos"} <= counter.seen_locals
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_callback_returning_false_stops_training_at_once(algo):
+    counter = StepCounter(stop_after=GENERATION_STEPS + 7)
+    model = make_model(algo).learn(10 * GENERATION_STEPS, callback=counter)
+    assert counter.steps == model.num_timesteps == GENERATION_STEPS + 7
+    assert model.cem.generation == 1  # the interrupted generation is not told to the CEM
+    assert counter.training_ends == 1
+    # Learning can go on: the interrupted generation is dropped and the env reset.
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert model.cem.generation == 2
+
+
+@pytest.mark.filterwarnings("ignore:rich is experimental")
+@pytest.mark.parametrize("algo", ALGOS)
+def test_progress_bar(algo):
+    model = make_model(algo).learn(GENERATION_STEPS, progress_bar=True)
+    assert model.num_timesteps == GENERATION_STEPS
+
+
+@pytest.mark.parametrize("algo, folder", [(CEMTD3, "CEMTD3_1"), (CEMDDPG, "CEMDDPG_1")])
+def test_tensorboard_folder_and_per_generation_scalars(algo, folder, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    make_model(algo, tensorboard_log=str(tmp_path)).learn(3 * GENERATION_STEPS)
+    assert sorted(os.listdir(tmp_path)) == [folder]
+    events = EventAccumulator(str(tmp_path / folder))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    per_generation = {
+        "cem/fitness_best", "cem/fitness_mean", "cem/fitness_worst", "cem/fitness_elite_mean",
+        "cem/std_mean", "cem/std_min", "cem/std_max", "cem/damp",
+        "train/critic_updates", "train/actor_updates", "time/fps",
+    }  # fmt: skip
+    assert per_generation <= tags
+    assert {"train/critic_loss", "train/actor_loss"} <= tags
+    steps = [event.step for event in events.Scalars("cem/fitness_best")]
+    assert steps == [GENERATION_STEPS, 2 * GENERATION_STEPS, 3 * GENERATION_STEPS]
+    best = [event.value for event in events.Scalars("cem/fitness_best")]
+    worst = [event.value for event in events.Scalars("cem/fitness_worst")]
+    assert all(b >= w for b, w in zip(best, worst, strict=True))
+
+
+# ---------------------------------------------------------------- the algorithm
+
+
+@pytest.mark.parametrize(
+    "budget, policy_delay, critic_updates, actor_updates",
+    [
+        # steps = 80 env steps per generation, n_grad = 2
+        ("reference", 1, 2 * (80 // 2), 2 * 80),
+        ("paper", 1, 2 * (2 * 80 // 2), 2 * (2 * 80 // 2)),
+        ("reference", 2, 2 * (80 // 2), 2 * (80 // 2)),
+    ],
+)
+def test_gradient_budget_per_generation(budget, policy_delay, critic_updates, actor_updates):
+    model = make_model(CEMTD3, gradient_budget=budget, policy_delay=policy_delay, learning_starts=0)
+    model.learn(GENERATION_STEPS)  # first generation: nothing collected yet, no gradient steps
+    assert model._n_critic_updates == model._n_actor_updates == 0
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert model._n_critic_updates == critic_updates
+    assert model._n_actor_updates == actor_updates
+
+
+def test_before_learning_starts_individuals_are_evaluated_and_told_without_gradients():
+    model = make_model(CEMTD3, learning_starts=10 * GENERATION_STEPS)
+    initial_mean = model.cem.mean.copy()
+    model.learn(2 * GENERATION_STEPS)
+    assert model._n_critic_updates == model._n_actor_updates == 0
+    assert model.cem.generation == 2
+    assert model.replay_buffer.size() == 2 * GENERATION_STEPS
+    assert not np.array_equal(model.cem.mean, initial_mean)
+
+
+def test_only_the_first_n_grad_individuals_get_gradient_steps(monkeypatch):
+    model = make_model(CEMTD3, learning_starts=0)
+    model.learn(GENERATION_STEPS)
+    told = {}
+    original_tell = model.cem.tell
+
+    def spy_tell(solutions, fitness):
+        told["solutions"] = np.array(solutions)
+        original_tell(solutions, fitness)
+
+    asked = {}
+    original_ask = model.cem.ask
+
+    def spy_ask():
+        asked["population"] = original_ask()
+        return asked["population"]
+
+    monkeypatch.setattr(model.cem, "ask", spy_ask)
+    monkeypatch.setattr(model.cem, "tell", spy_tell)
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    sampled = asked["population"].astype(np.float32)
+    changed = [not np.array_equal(told["solutions"][i], sampled[i]) for i in range(POP_SIZE)]
+    assert changed == [True, True, False, False]
+
+
+def test_fitness_is_the_episode_return_of_each_individual(monkeypatch):
+    model = make_model(CEMTD3, n_eval_episodes=2)
+    recorded = {}
+    original_tell = model.cem.tell
+
+    def spy_tell(solutions, fitness):
+        recorded["fitness"] = np.array(fitness)
+        original_tell(solutions, fitness)
+
+    monkeypatch.setattr(model.cem, "tell", spy_tell)
+    model.learn(1)
+    assert model.num_timesteps == 2 * GENERATION_STEPS
+    rewards = model.replay_buffer.rewards[: 2 * GENERATION_STEPS, 0].reshape(POP_SIZE, 2, EPISODE_STEPS)
+    np.testing.assert_allclose(recorded["fitness"], rewards.sum(axis=2).mean(axis=1), rtol=1e-5)
+    assert model.best_fitness == pytest.approx(recorded["fitness"].max())
+
+
+def test_cem_ddpg_is_cem_td3_without_its_tricks():
+    td3, ddpg = make_model(CEMTD3), make_model(CEMDDPG)
+    assert len(td3.critic.q_networks) == 2 and len(ddpg.critic.q_networks) == 1
+    assert (td3.policy_delay, td3.target_policy_noise, td3.target_noise_clip) == (1, 0.2, 0.5)
+    assert (ddpg.policy_delay, ddpg.target_policy_noise) == (1, 0.0)
+
+
+def test_user_policy_kwargs_are_not_modified():
+    policy_kwargs = dict(net_arch=[8])
+    CEMDDPG("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs)
+    assert policy_kwargs == dict(net_arch=[8])
+
+
+def test_defaults_follow_the_reference_code():
+    model = CEMTD3("MlpPolicy", "Pendulum-v1")
+    assert (model.pop_size, model.n_grad, model.batch_size, model.learning_starts) == (10, 5, 100, 10_000)
+    assert (model.learning_rate, model.tau, model.gamma, model.gradient_budget) == (1e-3, 0.005, 0.99, "reference")
+    assert (model.cem.cov[0], model.cem.damp, model.cem.damp_limit) == (1e-3, 1e-3, 1e-5)
+    assert [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)] == [400, 300, 1]
+
+
+def test_parallel_envs_evaluate_one_individual_per_env():
+    counter = StepCounter()
+    env = make_vec_env(short_pendulum, n_envs=2, seed=0)
+    model = CEMTD3("MlpPolicy", env, seed=0, **TINY)
+    model.learn(2 * GENERATION_STEPS, callback=counter)
+    # 4 individuals on 2 envs with equal episode lengths: 2 rounds of 20 steps per generation.
+    assert model.num_timesteps == 2 * GENERATION_STEPS
+    assert counter.steps == model.num_timesteps // 2
+    assert model.cem.generation == 2
+    assert model._n_critic_updates > 0
+    assert model.predict(np.zeros((2, 3), dtype=np.float32))[0].shape == (2, 1)
+
+
+class NanRewardAfter(gym.Wrapper):
+    def __init__(self, env: gym.Env, steps: int):
+        super().__init__(env)
+        self.countdown = steps
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.countdown -= 1
+        return observation, (np.nan if self.countdown < 0 else reward), terminated, truncated, info
+
+
+def test_non_finite_fitness_raises_naming_the_generation():
+    model = CEMTD3("MlpPolicy", NanRewardAfter(short_pendulum(), GENERATION_STEPS), seed=0, **TINY)
+    with pytest.raises(FloatingPointError, match="generation 1"):
+        model.learn(3 * GENERATION_STEPS)
+
+
+def test_non_finite_cem_mean_raises_naming_the_generation():
+    model = make_model(CEMTD3).learn(GENERATION_STEPS)
+    model.cem.mean[0] = np.nan
+    with pytest.raises(FloatingPointError, match="generation 1"):
+        model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"pop_size": 1}, "pop_size"),
+        ({"n_grad": -1}, "n_grad"),
+        ({"pop_size": 4, "n_grad": 5}, "n_grad"),
+        ({"sigma_init": 0.0}, "sigma_init"),
+        ({"damp": -1e-3}, "damp"),
+        ({"damp_limit": -1e-5}, "damp_limit"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"tau": 0.0}, "tau"),
+        ({"tau": 2.0}, "tau"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"gamma": -0.1}, "gamma"),
+        ({"policy_delay": 0}, "policy_delay"),
+        ({"n_eval_episodes": 0}, "n_eval_episodes"),
+        ({"gradient_budget": "both"}, "gradient_budget"),
+        ({"learning_starts": -1}, "learning_starts"),
+    ],
+)
+def test_invalid_arguments_raise_value_error_naming_them(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CEMTD3("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"tau": 1.0}, {"gamma": 0.0}, {"gamma": 1.0}, {"n_grad": 0}, {"pop_size": 2, "n_grad": 2}])
+def test_boundary_arguments_are_accepted(kwargs):
+    CEMTD3("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_invalid_arguments_of_cem_ddpg_are_rejected_too():
+    with pytest.raises(ValueError, match="pop_size"):
+        CEMDDPG("MlpPolicy", "Pendulum-v1", pop_size=0)
+
+
+def test_discrete_action_spaces_are_rejected_as_in_sb3():
+    with pytest.raises(AssertionError, match="only supports"):
+        CEMTD3("MlpPolicy", "CartPole-v1")
+
+
+def test_model_file_path_is_a_path(tmp_path):
+    # pathlib.Path and str paths both work for save and load
+    model = make_model(CEMDDPG)
+    model.save(str(tmp_path / "as_str.zip"))
+    model.save(pathlib.Path(tmp_path / "as_path.zip"))
+    assert CEMDDPG.load(str(tmp_path / "as_path.zip")).cem.generation == 0
