@@ -8,11 +8,13 @@ killed worker's trial stay RUNNING forever, turns AssertionError/ValueError rais
 rl-zoo's trial (sampling, training, pruning callback) and replaces only the study around it.
 """
 
+import importlib.util
 import math
 import os
 import socket
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from copy import deepcopy
 from dataclasses import dataclass
@@ -73,6 +75,14 @@ def default_storage_url(log_folder: str) -> str:
     return f"sqlite:///{(Path(log_folder) / 'optuna.db').resolve()}"
 
 
+def module_available(name: str) -> bool:
+    """
+    :param name: a top-level module name
+    :return: whether it can be imported
+    """
+    return importlib.util.find_spec(name) is not None
+
+
 def make_storage(url: str, settings: SearchSettings) -> optuna.storages.BaseStorage:
     """
     Open an optuna storage whose killed trials are failed and retried.
@@ -94,6 +104,10 @@ def make_storage(url: str, settings: SearchSettings) -> optuna.storages.BaseStor
         parsed = sqlalchemy.engine.make_url(url)
     except sqlalchemy.exc.ArgumentError as err:
         raise UsageError(f"bad --storage URL {url!r}: {err}") from err
+    if parsed.drivername == "postgresql" and not module_available("psycopg") and module_available("psycopg2"):
+        # SQLAlchemy 2.1 reads postgresql:// as psycopg (3); use psycopg2 when only that driver is installed.
+        parsed = parsed.set(drivername="postgresql+psycopg2")
+        url = parsed.render_as_string(hide_password=False)
     shown = parsed.render_as_string(hide_password=True)
     engine_kwargs: dict[str, Any] = {}
     if parsed.get_backend_name() == "sqlite":
@@ -102,13 +116,16 @@ def make_storage(url: str, settings: SearchSettings) -> optuna.storages.BaseStor
         if parsed.database:
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
     try:
-        return optuna.storages.RDBStorage(
-            url,
-            engine_kwargs=engine_kwargs,
-            heartbeat_interval=settings.heartbeat_interval,
-            grace_period=settings.grace_period,
-            heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry),
-        )
+        with warnings.catch_warnings():
+            # heartbeats and the retry callback are "experimental" since optuna 2.8
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.storages.RDBStorage(
+                url,
+                engine_kwargs=engine_kwargs,
+                heartbeat_interval=settings.heartbeat_interval,
+                grace_period=settings.grace_period,
+                heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry),
+            )
     except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise UsageError(f"cannot open optuna storage {shown!r}: {reason}") from err
@@ -182,10 +199,11 @@ def run_study(
     if max_total_trials is None:
         study.optimize(objective, n_trials=n_trials, n_jobs=n_jobs, catch=(Exception,), gc_after_trial=True)
         return n_trials
-    heartbeat = optuna.storages.is_heartbeat_enabled(study._storage)
     ran = 0
     while ran < n_trials:
-        if heartbeat:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            # Fails the stale trials (no-op without heartbeat); the storage's callback queues their retries.
             optuna.storages.fail_stale_trials(study)
         done = count_trials(study, DONE_STATES)
         if done >= max_total_trials:

@@ -1,0 +1,219 @@
+"""Hyperparameter search: failed trials, heartbeat retries, two workers on SQLite and on PostgreSQL."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+import sqlalchemy
+import yaml
+from optuna.trial import TrialState
+from postgres_fixture import postgres_url  # noqa: F401  (pytest fixture)
+
+from sb3_cem.cli import UsageError
+from sb3_cem.search import (
+    SearchSettings,
+    best_trial_config,
+    checked_objective_value,
+    default_storage_url,
+    make_storage,
+    run_study,
+    write_best_config,
+)
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+FAST = SearchSettings(heartbeat_interval=1, grace_period=3, max_retry=3)
+
+
+def sqlite_study(tmp_path: Path, name: str = "s") -> optuna.Study:
+    storage = make_storage(f"sqlite:///{tmp_path / 'optuna.db'}", FAST)
+    return optuna.create_study(storage=storage, study_name=name, direction="maximize")
+
+
+def test_a_raising_trial_fails_and_the_study_goes_on(tmp_path):
+    study = sqlite_study(tmp_path)
+
+    def objective(trial):
+        if trial.number == 0:
+            raise RuntimeError("boom")
+        return 1.0
+
+    run_study(study, lambda t: checked_objective_value(t, objective), n_trials=3)
+    states = [t.state for t in study.trials]
+    assert states == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]
+    assert "boom" in study.trials[0].user_attrs["fail_reason"]
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan])
+def test_a_non_finite_value_is_a_failed_trial_not_a_complete_one(tmp_path, value):
+    study = sqlite_study(tmp_path)
+    run_study(study, lambda t: checked_objective_value(t, lambda _: value), n_trials=2)
+    assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.FAIL]
+    assert "non-finite" in study.trials[0].user_attrs["fail_reason"]
+
+
+def test_rl_zoo_pruning_of_a_value_error_is_recorded_as_failure(tmp_path):
+    study = sqlite_study(tmp_path)
+
+    def zoo_like_objective(trial):
+        # what rl-zoo's objective does with AssertionError/ValueError raised while training
+        try:
+            raise ValueError("nan in actor loss")
+        except ValueError as err:
+            raise optuna.TrialPruned() from err
+
+    run_study(study, lambda t: checked_objective_value(t, zoo_like_objective), n_trials=1)
+    assert study.trials[0].state == TrialState.FAIL
+    assert "nan in actor loss" in study.trials[0].user_attrs["fail_reason"]
+
+
+def test_a_genuinely_pruned_trial_stays_pruned(tmp_path):
+    study = sqlite_study(tmp_path)
+
+    def pruned(trial):
+        raise optuna.TrialPruned()
+
+    run_study(study, lambda t: checked_objective_value(t, pruned), n_trials=1)
+    assert study.trials[0].state == TrialState.PRUNED
+
+
+def test_max_total_trials_replaces_failed_trials(tmp_path):
+    study = sqlite_study(tmp_path)
+
+    def objective(trial):
+        if trial.number % 2 == 0:
+            raise RuntimeError("every other trial breaks")
+        return float(trial.number)
+
+    run_study(study, lambda t: checked_objective_value(t, objective), n_trials=20, max_total_trials=2)
+    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 2
+
+
+def test_default_storage_is_an_sqlite_file_under_the_log_folder(tmp_path):
+    url = default_storage_url(str(tmp_path / "logs"))
+    assert url == f"sqlite:///{tmp_path / 'logs' / 'optuna.db'}"
+    make_storage(url, FAST)
+    assert (tmp_path / "logs" / "optuna.db").is_file()
+
+
+@pytest.mark.parametrize("url", ["not a url", "nosuchdialect://x/y", "postgresql://postgres@127.0.0.1:1/postgres"])
+def test_a_bad_storage_url_is_a_usage_error(url):
+    with pytest.raises(UsageError, match="storage"):
+        make_storage(url, FAST)
+
+
+def test_heartbeat_settings_are_validated():
+    with pytest.raises(UsageError, match="grace-period"):
+        SearchSettings(heartbeat_interval=10, grace_period=5)
+
+
+def test_best_config_trains_with_the_trial_hyperparameters(tmp_path):
+    base = {
+        "n_timesteps": 1000,
+        "policy": "MlpPolicy",
+        "noise_type": "normal",
+        "noise_std": 0.1,
+        "policy_kwargs": "dict(net_arch=[400, 300])",
+    }
+    converted = {
+        "gamma": 0.95,
+        "batch_size": 64,
+        "noise_type": None,
+        "noise_std": 0.3,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    }
+    config = best_trial_config(base, converted)
+    assert "noise_type" not in config and "noise_std" not in config
+    assert eval(config["policy_kwargs"]) == {"net_arch": [64, 64]}
+    assert config["gamma"] == 0.95 and config["n_timesteps"] == 1000
+    write_best_config(tmp_path / "best.yml", "Pendulum-v1", config)
+    assert yaml.safe_load((tmp_path / "best.yml").read_text()) == {"Pendulum-v1": config}
+
+
+# --- two worker processes, one killed mid-trial -------------------------------------------------------
+
+
+def worker_command(log_folder: Path, study_name: str, storage: str | None, total: int) -> list[str]:
+    # learning_starts above the budget: each trial is a fixed amount of env stepping (about 2 s),
+    # whatever hyperparameters are sampled.
+    command = [
+        sys.executable, "-m", "sb3_cem", "train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "3000",
+        "--num-threads", "1", "-f", str(log_folder), "-optimize", "--n-trials", "10",
+        "--max-total-trials", str(total), "--sampler", "random", "--pruner", "none", "--n-evaluations", "1",
+        "--eval-episodes", "1", "-params", "learning_starts:100000", "--study-name", study_name,
+        "--heartbeat-interval", "1", "--grace-period", "3", "--verbose", "0",
+    ]  # fmt: skip
+    return command + (["--storage", storage] if storage else [])
+
+
+def worker_env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def wait_for_running_trial(storage: str, study_name: str, pid: int, timeout: float = 90.0) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            study = optuna.load_study(study_name=study_name, storage=storage)
+        except (KeyError, sqlalchemy.exc.OperationalError):  # the workers haven't created it yet
+            time.sleep(0.2)
+            continue
+        for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            if trial.user_attrs.get("worker", "").endswith(f":{pid}"):
+                return trial.number
+        time.sleep(0.1)
+    raise AssertionError(f"worker {pid} never ran a trial")
+
+
+def check_killed_worker_study(tmp_path: Path, storage: str | None, read_url: str, study_name: str) -> None:
+    total = 3
+    logs = tmp_path / "logs"
+    victim = subprocess.Popen(worker_command(logs, study_name, storage, total), env=worker_env(), cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    survivor = subprocess.Popen(worker_command(logs, study_name, storage, total), env=worker_env(), cwd=tmp_path,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        killed_number = wait_for_running_trial(read_url, study_name, victim.pid)
+        victim.send_signal(signal.SIGKILL)
+        victim.wait(timeout=10)
+        output, _ = survivor.communicate(timeout=150)
+    finally:
+        for process in (victim, survivor):
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    assert survivor.returncode == 0, output[-3000:]
+
+    study = optuna.load_study(study_name=study_name, storage=read_url)
+    by_number = {t.number: t for t in study.trials}
+    killed = by_number[killed_number]
+    assert killed.state == TrialState.FAIL, "the killed worker's trial must be failed by the heartbeat"
+    retries = [t for t in study.trials if t.system_attrs.get("failed_trial") == killed_number]
+    assert [t.state for t in retries] == [TrialState.COMPLETE]
+    assert retries[0].params == killed.params
+    assert retries[0].user_attrs["worker"].endswith(f":{survivor.pid}")
+    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == total
+    assert not study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING))
+    best = yaml.safe_load((logs / "td3" / f"{study_name}_best.yml").read_text())
+    assert set(best) == {"Pendulum-v1"}
+
+
+def test_two_workers_on_the_sqlite_default_survive_a_killed_worker(tmp_path):
+    read_url = default_storage_url(str(tmp_path / "logs"))
+    check_killed_worker_study(tmp_path, None, read_url, "sqlite_kill")
+
+
+def test_a_plain_postgresql_url_opens_with_whichever_driver_is_installed(postgres_url):  # noqa: F811
+    storage = make_storage(postgres_url.replace("postgresql+psycopg2://", "postgresql://"), FAST)
+    optuna.create_study(storage=storage, study_name="plain_url", load_if_exists=True)
+
+
+def test_two_workers_on_postgresql_survive_a_killed_worker(tmp_path, postgres_url):  # noqa: F811
+    plain_url = postgres_url.replace("postgresql+psycopg2://", "postgresql://")
+    check_killed_worker_study(tmp_path, plain_url, postgres_url, "postgres_kill")
