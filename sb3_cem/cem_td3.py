@@ -46,8 +46,24 @@ def check_cem_rl_arguments(
 ) -> None:
     """
     Validate the constructor arguments of the CEM-RL algorithms (SB3 accepts several of them silently).
+    Their meaning is documented in ``CEMTD3``.
 
-    :raises ValueError: naming the first argument outside its allowed range (see ``CEMTD3`` for their meaning)
+    :param pop_size: >= 2
+    :param n_grad: in [0, pop_size]
+    :param sigma_init: > 0
+    :param damp: >= 0
+    :param damp_limit: >= 0
+    :param batch_size: >= 1
+    :param buffer_size: >= 1
+    :param learning_starts: >= 0
+    :param tau: in (0, 1]
+    :param gamma: in [0, 1]
+    :param policy_delay: >= 1
+    :param target_policy_noise: >= 0
+    :param target_noise_clip: >= 0
+    :param n_eval_episodes: >= 1
+    :param gradient_budget: one of ``GRADIENT_BUDGETS``
+    :raises ValueError: naming the first argument outside its allowed range
     """
     check_cem_arguments(pop_size, sigma_init, damp, damp_limit)
     if not 0 <= n_grad <= pop_size:
@@ -315,6 +331,7 @@ class CEMTD3(OffPolicyAlgorithm):
         )
 
     def _n_actor_params(self) -> int:
+        """:return: number of parameters of the actor (the dimension of the CEM search space)"""
         return sum(parameter.numel() for parameter in self.actor.parameters())
 
     def _set_actor_parameters(self, actor: Actor, flat_parameters: np.ndarray) -> None:
@@ -374,6 +391,9 @@ class CEMTD3(OffPolicyAlgorithm):
     @staticmethod
     def _check_finite(values: np.ndarray, generation: int, what: str) -> None:
         """
+        :param values: array to check
+        :param generation: current generation, named in the error
+        :param what: what ``values`` is, named in the error
         :raises FloatingPointError: naming the generation when ``values`` holds a NaN or an infinity
         """
         if not np.all(np.isfinite(values)):
@@ -382,6 +402,9 @@ class CEMTD3(OffPolicyAlgorithm):
     def _update_best_individual(self, population: np.ndarray, fitness: np.ndarray) -> None:
         """
         Keep the best individual ever evaluated (by its fitness in its own generation).
+
+        :param population: the generation's individuals, as evaluated
+        :param fitness: their fitness
         """
         best = int(np.argmax(fitness))
         if fitness[best] > self.best_fitness:
@@ -532,6 +555,8 @@ class CEMTD3(OffPolicyAlgorithm):
     @staticmethod
     def _select_env(observation: PyTorchObs, index: int) -> PyTorchObs:
         """
+        :param observation: batched observation of all envs (a tensor or a dict of tensors)
+        :param index: env index
         :return: the observation of env ``index``, keeping the batch dimension
         """
         if isinstance(observation, dict):
@@ -557,6 +582,11 @@ class CEMTD3(OffPolicyAlgorithm):
     def _assign(self, assignment: list[int | None], env_index: int, queue: list[int], population: np.ndarray) -> None:
         """
         Give env ``env_index`` the next individual of ``queue`` (or ``None`` when the queue is empty).
+
+        :param assignment: individual per env, updated in place
+        :param env_index: the env to assign
+        :param queue: individuals not evaluated yet, consumed from the front
+        :param population: all individuals' flat parameters
         """
         individual = queue.pop(0) if queue else None
         assignment[env_index] = individual
@@ -637,6 +667,9 @@ class CEMTD3(OffPolicyAlgorithm):
     def _record_generation(self, fitness: np.ndarray, gradient_stats: dict[str, Any]) -> None:
         """
         Record the statistics of the generation just told to the CEM.
+
+        :param fitness: the generation's fitness values
+        :param gradient_stats: what ``_improve_by_gradient`` returned (empty without gradient steps)
         """
         assert self.cem is not None
         elite_fitness = np.sort(fitness)[::-1][: self.cem.parents]
@@ -681,6 +714,9 @@ class CEMTD3(OffPolicyAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """
         Not used: CEM-RL trains inside each generation (see ``learn``).
+
+        :param gradient_steps: unused
+        :param batch_size: unused
         """
         raise NotImplementedError("CEM-RL does its gradient steps inside learn(), generation by generation")
 

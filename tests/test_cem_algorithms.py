@@ -301,6 +301,19 @@ def test_tensorboard_folder_and_per_generation_scalars(algo, folder, tmp_path):
     assert all(b >= w for b, w in zip(best, worst, strict=True))
 
 
+def test_eval_callback_scores_the_mean_actor_in_tensorboard(tmp_path):
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.monitor import Monitor
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = make_model(CEMTD3, tensorboard_log=str(tmp_path))
+    evaluation = EvalCallback(Monitor(short_pendulum()), eval_freq=GENERATION_STEPS, n_eval_episodes=2, verbose=0)
+    model.learn(2 * GENERATION_STEPS, callback=evaluation)
+    events = EventAccumulator(str(tmp_path / "CEMTD3_1"))
+    events.Reload()
+    assert [event.step for event in events.Scalars("eval/mean_reward")] == [GENERATION_STEPS, 2 * GENERATION_STEPS]
+
+
 # ---------------------------------------------------------------- the algorithm
 
 
