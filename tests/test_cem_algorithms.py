@@ -421,6 +421,21 @@ def test_parallel_envs_evaluate_one_individual_per_env():
     assert model.predict(np.zeros((2, 3), dtype=np.float32))[0].shape == (2, 1)
 
 
+def test_parallel_envs_with_unequal_episodes_keep_scoring_whole_episodes():
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([lambda steps=steps: Monitor(gym.make("Pendulum-v1", max_episode_steps=steps)) for steps in (20, 25)])
+    model = CEMTD3("MlpPolicy", env, seed=0, **TINY)
+    # env 0 scores individuals 0 and 2 (steps 0-40), env 1 individuals 1 and 3 (steps 0-50);
+    # env 0 runs the mean actor for its last 10 steps, unscored, and is reset before the next generation.
+    for generation in (1, 2):
+        model.learn(1, reset_num_timesteps=False)
+        assert model.num_timesteps == generation * 2 * 50
+        assert model._last_generation_steps == 20 + 25 + 20 + 25
+        assert model.cem.generation == generation
+
+
 class NanRewardAfter(gym.Wrapper):
     def __init__(self, env: gym.Env, steps: int):
         super().__init__(env)
