@@ -141,6 +141,19 @@ def test_learns_again_after_load(algo, tmp_path):
     assert any(not th.equal(a, b) for a, b in zip(critic_before, loaded.critic.parameters(), strict=True))
 
 
+def test_resuming_from_one_file_twice_gives_identical_runs(tmp_path):
+    model = make_model(CEMTD3).learn(2 * GENERATION_STEPS)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    resumed = []
+    for _ in range(2):
+        loaded = CEMTD3.load(tmp_path / "model.zip", env=short_pendulum())
+        loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+        resumed.append(loaded.learn(2 * GENERATION_STEPS, reset_num_timesteps=False))
+    assert_same_state_dict(resumed[0].policy.state_dict(), resumed[1].policy.state_dict())
+    assert_same_cem(resumed[0].cem, resumed[1].cem)
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_policy_save_load(algo, tmp_path):
     model = make_model(algo).learn(2 * GENERATION_STEPS)
