@@ -51,14 +51,14 @@ def observation_divisors() -> np.ndarray:
     return np.concatenate([np.full(size, OBSERVATION_SCALES[name]) for name, size in OBSERVATION_PARTS])
 
 
-def roll_pitch_yaw(quaternion: np.ndarray) -> tuple[float, float, float]:
+def roll_pitch_yaw(quaternion: list[float]) -> tuple[float, float, float]:
     """
     Z-Y-X (yaw, pitch, roll) Euler angles of a unit quaternion.
 
     :param quaternion: (w, x, y, z), MuJoCo's convention
     :return: roll, pitch, yaw in radians
     """
-    w, x, y, z = quaternion.tolist()
+    w, x, y, z = quaternion
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

@@ -229,7 +229,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         self._start_z = float(qpos[2])
         self._energy = 0.0
         self._x_distance = 0.0
-        self._last_observation = self._observation(self.data.qpos[7:].copy(), roll_pitch_yaw(self.data.qpos[3:7]))
+        self._last_observation = self._observation(self.data.qpos[7:].copy(), roll_pitch_yaw(self.data.qpos[3:7].tolist()))
         return self._last_observation
 
     def _get_reset_info(self) -> dict[str, Any]:
@@ -246,50 +246,50 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = _checked_action(action, self.model.nu)
         data = self.data
-        qpos = data.qpos
-        previous_joint_angles = qpos[7:].copy()
-        x_before = qpos[0]
+        previous_joint_angles = data.qpos[7:].copy()
+        x_before = data.qpos[0]
         time_before = data.time
         self._step_mujoco_simulation(action, self.frame_skip)
         self._steps += 1
         truncated = self._steps >= self.episode_length
-        orientation = roll_pitch_yaw(qpos[3:7])
+        # Python floats from here on: scalar maths on numpy elements costs several times more.
+        x, y, z, *quaternion = data.qpos[:7].tolist()
+        orientation = roll_pitch_yaw(quaternion)
         observation = self._observation(previous_joint_angles, orientation)
         if self._physics_diverged(time_before) or not math.isfinite(observation.sum()):
             return self._diverged_step(truncated)
 
         roll, pitch, _ = orientation
-        x, y, z = qpos[0], qpos[1], qpos[2]
-        forward_velocity = float(x - x_before) / self._control_dt
+        forward_velocity = (x - x_before) / self._control_dt
         self._energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum()) * self._control_dt
-        self._x_distance = float(x) - self._start_xy[0]
+        self._x_distance = x - self._start_xy[0]
         fell = z - self.ground_height(x, y) < self.min_torso_height or abs(roll) > self.max_tilt or abs(pitch) > self.max_tilt
         terms = reward_terms(
             self.reward_weights,
             forward_velocity,
             self._steps,
             self.episode_length,
-            float(z) - self._start_z,
-            float(y) - self._start_xy[1],
+            z - self._start_z,
+            y - self._start_xy[1],
             roll,
             pitch,
-            qpos[7:],
+            data.qpos[7:],
             previous_joint_angles,
         )
         self._last_observation = observation
         info = {
             **terms,
-            "x_position": float(x),
-            "y_position": float(y),
+            "x_position": x,
+            "y_position": y,
             "x_distance": self._x_distance,
             "forward_velocity": forward_velocity,
-            "fell": bool(fell),
+            "fell": fell,
             "energy": self._energy,
             "physics_diverged": False,
         }
         if self.render_mode == "human":
             self.render()
-        return observation, sum(terms.values()), bool(fell) and self.terminate_when_fallen, truncated, info
+        return observation, sum(terms.values()), fell and self.terminate_when_fallen, truncated, info
 
     def _observation(self, previous_joint_angles: np.ndarray, orientation: tuple[float, float, float]) -> np.ndarray:
         data = self.data

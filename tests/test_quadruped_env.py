@@ -104,14 +104,14 @@ def test_observation_layout_and_scales():
     np.testing.assert_allclose(part("joint_angles"), data.qpos[7:], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(part("joint_velocities"), data.qvel[6:], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(part("previous_joint_angles"), previous_angles, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(part("torso_orientation"), roll_pitch_yaw(data.qpos[3:7]), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(part("torso_orientation"), roll_pitch_yaw(data.qpos[3:7].tolist()), rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("roll, pitch, yaw", [(0.3, -0.2, 1.0), (-1.0, 0.5, -2.5), (0.0, 0.0, 3.0)])
 def test_roll_pitch_yaw_inverts_mujoco_euler_to_quaternion(roll, pitch, yaw):
     quaternion = np.zeros(4)
     mujoco.mju_euler2Quat(quaternion, np.array([yaw, pitch, roll]), "zyx")  # intrinsic yaw, then pitch, then roll
-    np.testing.assert_allclose(roll_pitch_yaw(quaternion), (roll, pitch, yaw), atol=1e-9)
+    np.testing.assert_allclose(roll_pitch_yaw(quaternion.tolist()), (roll, pitch, yaw), atol=1e-9)
 
 
 def test_foot_contact_forces_carry_the_robot_weight_when_standing():
