@@ -181,7 +181,7 @@ def check_conf_file(conf_file: str, env_id: str) -> None:
         return  # a Python file or package: rl-zoo reads it
     path = Path(conf_file)
     if not path.is_file():
-        raise UsageError(f"config file {conf_file} not found (pass --conf-file)")
+        raise UsageError(f"config file {conf_file} not found")
     try:
         entries = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:

@@ -1,0 +1,191 @@
+"""The ``sb3-cem`` command, run as a subprocess at tiny budgets."""
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+QUAD_EPISODE = ["--env-kwargs", "max_episode_steps:40"]  # 40-step quadruped episodes keep the tests fast
+
+
+def sb3_cem(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    return subprocess.run(
+        [sys.executable, "-m", "sb3_cem", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def check_ok(result: subprocess.CompletedProcess) -> None:
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def work_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("cli")
+
+
+@pytest.fixture(scope="module")
+def td3_pendulum_run(work_dir) -> Path:
+    """A 300-step TD3 run on Pendulum-v1 with rl-zoo's defaults for everything else."""
+    result = sb3_cem("train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "300", "--num-threads", "1",
+                     "--eval-freq", "200", "--eval-episodes", "1", "-params", "learning_starts:100", "--seed", "3",
+                     cwd=work_dir)  # fmt: skip
+    check_ok(result)
+    return work_dir / "logs" / "td3" / "Pendulum-v1_1"
+
+
+@pytest.fixture(scope="module")
+def quadruped_model(work_dir) -> Path:
+    """An untrained TD3 agent for the quadruped (evaluate and record-video only need its shapes)."""
+    import torch as th
+    from stable_baselines3 import TD3
+
+    import quadruped_env  # noqa: F401
+
+    th.set_num_threads(1)
+    path = work_dir / "quadruped_td3.zip"
+    TD3("MlpPolicy", "QuadrupedFlat-v0", buffer_size=1, policy_kwargs={"net_arch": [16]}, seed=0).save(path)
+    return path
+
+
+def test_train_writes_a_model_a_config_and_tensorboard_events(td3_pendulum_run, work_dir):
+    assert (td3_pendulum_run / "Pendulum-v1.zip").is_file()
+    assert (td3_pendulum_run / "best_model.zip").is_file()
+    assert (td3_pendulum_run / "Pendulum-v1" / "config.yml").is_file()
+    events = list((work_dir / "logs" / "tensorboard" / "Pendulum-v1").glob("TD3_1/events.out.tfevents.*"))
+    assert len(events) == 1 and events[0].stat().st_size > 0
+
+
+@pytest.mark.parametrize("algo, class_name", [("cem_td3", "CEMTD3"), ("cem_ddpg", "CEMDDPG")])
+def test_train_runs_the_cem_algorithms_from_their_config_files(tmp_path, algo, class_name):
+    result = sb3_cem("train", "--algo", algo, "--env", "Pendulum-v1", "-n", "800", "--num-threads", "1",
+                     "--eval-freq", "-1", "-params", "pop_size:2", "n_grad:1", "learning_starts:200",
+                     "policy_kwargs:dict(net_arch=[16])", cwd=tmp_path)  # fmt: skip
+    check_ok(result)
+    assert f"hyperparams/{algo}.yml" in result.stdout  # the default config is ours, not rl-zoo's
+    assert (tmp_path / "logs" / algo / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    assert list((tmp_path / "logs" / "tensorboard" / "Pendulum-v1").glob(f"{class_name}_1/events.out.tfevents.*"))
+
+
+def test_train_help_lists_the_four_algorithms_and_the_search_options(tmp_path):
+    result = sb3_cem("train", "--help", cwd=tmp_path)
+    check_ok(result)
+    for algo in ("ddpg", "td3", "cem_ddpg", "cem_td3"):
+        assert algo in result.stdout
+    assert "--heartbeat-interval" in result.stdout and "-optimize" in result.stdout
+
+
+def test_evaluate_prints_the_paper_table_and_the_metrics_and_writes_json(quadruped_model, tmp_path):
+    out = tmp_path / "eval.json"
+    result = sb3_cem("evaluate", "--algo", "td3", "--model", str(quadruped_model), "-n", "2", "--json", str(out),
+                     "--num-threads", "1", *QUAD_EPISODE, cwd=tmp_path)  # fmt: skip
+    check_ok(result)
+    header = next(line for line in result.stdout.splitlines() if line.startswith("| algorithm"))
+    for terrain in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
+        for stat in ("mean", "std", "median", "best"):
+            assert f"{terrain} {stat}" in header
+    assert "| TD3 |" in result.stdout
+    assert "| terrain | episodes | distance (m) | forward speed (m/s) | fall rate | cost of transport" in result.stdout
+    assert "Retention (QuadrupedRough-v0 / QuadrupedFlat-v0)" in result.stdout
+
+    results = json.loads(out.read_text())
+    assert list(results["terrains"]) == ["QuadrupedFlat-v0", "QuadrupedRough-v0"]
+    flat = results["terrains"]["QuadrupedFlat-v0"]
+    assert flat["episodes"] == 2 and len(flat["episode_records"]) == 2
+    assert flat["episode_records"][0]["length"] == 40
+    assert set(flat["reward"]) == {"mean", "std", "median", "best"}
+    assert flat["metrics"]["distance_mean"] is not None and flat["metrics"]["fall_rate"] is not None
+    assert results["retention"]["of"] == "QuadrupedRough-v0"
+
+
+def test_evaluate_difficulty_sweep_draws_a_robustness_curve(quadruped_model, tmp_path):
+    png, out = tmp_path / "sweep.png", tmp_path / "sweep.json"
+    result = sb3_cem("evaluate", "--algo", "td3", "--model", str(quadruped_model), "-n", "1", "--difficulty-sweep",
+                     "--sweep-points", "3", "--sweep-max", "0.08", "--sweep-png", str(png), "--json", str(out),
+                     "--num-threads", "1", *QUAD_EPISODE, cwd=tmp_path)  # fmt: skip
+    check_ok(result)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    sweep = json.loads(out.read_text())["difficulty_sweep"]
+    assert sweep["env"] == "QuadrupedRough-v0"
+    assert [p["terrain_amplitude"] for p in sweep["points"]] == pytest.approx([0.0, 0.04, 0.08])
+
+
+def test_evaluate_accepts_a_run_folder_and_other_env_ids(td3_pendulum_run, tmp_path):
+    result = sb3_cem("evaluate", "--algo", "td3", "--model", str(td3_pendulum_run), "--envs", "Pendulum-v1", "-n", "1",
+                     cwd=tmp_path)  # fmt: skip
+    check_ok(result)
+    assert "| TD3 |" in result.stdout and "| Pendulum-v1 | 1 | n/a |" in result.stdout
+
+
+def test_enjoy_finds_the_latest_run_in_the_log_folder(td3_pendulum_run, work_dir):
+    result = sb3_cem("enjoy", "--algo", "td3", "--env", "Pendulum-v1", "--no-render", "-n", "1", cwd=work_dir)
+    check_ok(result)
+    assert "Pendulum-v1_1/Pendulum-v1.zip" in result.stdout
+    assert "Episode 0: reward" in result.stdout
+
+
+def test_record_video_writes_a_playable_mp4(quadruped_model, tmp_path):
+    import imageio.v2 as imageio
+
+    video = tmp_path / "walk.mp4"
+    result = sb3_cem("record-video", "--algo", "td3", "--env", "QuadrupedFlat-v0", "--model", str(quadruped_model),
+                     "-n", "12", "-o", str(video), cwd=tmp_path)  # fmt: skip
+    check_ok(result)
+    with imageio.get_reader(video) as reader:  # imageio-ffmpeg decodes it back
+        frames = [frame for frame in reader]
+    assert len(frames) == 13
+    assert frames[0].ndim == 3 and frames[0].shape[2] == 3 and frames[0].std() > 0  # not a blank picture
+
+
+def test_the_console_script_and_python_m_show_the_commands(tmp_path):
+    script = Path(sys.executable).parent / "sb3-cem"
+    if not script.exists():
+        pytest.skip("sb3-cem console script not installed (pip install -e .)")
+    result = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=60)
+    check_ok(result)
+    assert "record-video" in result.stdout
+    check_ok(sb3_cem("--help", cwd=tmp_path))
+
+
+@pytest.fixture(scope="module")
+def broken_models(work_dir) -> dict[str, Path]:
+    not_zip = work_dir / "not_a_zip.zip"
+    not_zip.write_text("garbage")
+    junk_zip = work_dir / "junk.zip"
+    with zipfile.ZipFile(junk_zip, "w") as archive:
+        archive.writestr("data", "{not json")
+    return {"not_zip": not_zip, "junk_zip": junk_zip}
+
+
+BAD_INPUT = {
+    "unknown algorithm": (["train", "--algo", "ppo2", "--env", "Pendulum-v1"], "unknown algorithm 'ppo2'"),
+    "unknown env": (["train", "--algo", "td3", "--env", "QuadrupedFlatt-v0"], "unknown environment 'QuadrupedFlatt-v0'"),
+    "unknown evaluate algorithm": (["evaluate", "--algo", "nope", "--model", "{run}"], "unknown algorithm 'nope'"),
+    "missing model": (["evaluate", "--algo", "td3", "--model", "missing.zip"], "missing.zip not found"),
+    "model that is not a zip": (["evaluate", "--algo", "td3", "--model", "{not_zip}"], "not a saved model"),
+    "corrupt model": (["evaluate", "--algo", "td3", "--model", "{junk_zip}"], "cannot load"),
+    "observation space mismatch": (["evaluate", "--algo", "td3", "--model", "{run}", "-n", "1"], "does not match"),
+    "malformed storage URL": (
+        ["train", "--algo", "td3", "--env", "Pendulum-v1", "-optimize", "--storage", "nosuchdb://x/y"],
+        "cannot open optuna storage 'nosuchdb://x/y'",
+    ),
+    "unreachable storage": (
+        ["train", "--algo", "td3", "--env", "Pendulum-v1", "-optimize", "--storage", "postgresql://u@127.0.0.1:1/db"],
+        "Connection refused",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUT))
+def test_bad_input_is_a_one_line_error_with_status_2(case, td3_pendulum_run, broken_models, work_dir):
+    args, message = BAD_INPUT[case]
+    paths = {"run": str(td3_pendulum_run), **{k: str(v) for k, v in broken_models.items()}}
+    result = sb3_cem(*[arg.format(**paths) for arg in args], cwd=work_dir)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("sb3-cem ") and message in lines[0], result.stderr
