@@ -136,6 +136,7 @@ def test_record_video_writes_a_playable_mp4(quadruped_model, tmp_path):
                      "-n", "12", "-o", str(video), cwd=tmp_path)  # fmt: skip
     check_ok(result)
     with imageio.get_reader(video) as reader:  # imageio-ffmpeg decodes it back
+        # not list(reader): it asks len(reader), which is inf for this reader
         frames = [frame for frame in reader]
     assert len(frames) == 13
     assert frames[0].ndim == 3 and frames[0].shape[2] == 3 and frames[0].std() > 0  # not a blank picture
