@@ -303,6 +303,12 @@ class CEMExperimentManager(ExperimentManager):
     def objective(self, trial: optuna.Trial) -> float:
         return checked_objective_value(trial, super().objective)
 
+    def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
+        # rl-zoo's --trial-id path, opened through make_storage (driver choice, one-line errors)
+        study = optuna.load_study(storage=make_storage(storage, self.search_settings), study_name=study_name)
+        params = study.trials[trial_id].params if trial_id is not None else study.best_trial.params
+        return HYPERPARAMS_CONVERTER[self.algo](params) if convert else params
+
     @property
     def default_study_name(self) -> str:
         """:return: the study name used when --study-name is not given"""

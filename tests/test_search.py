@@ -217,3 +217,25 @@ def test_a_plain_postgresql_url_opens_with_whichever_driver_is_installed(postgre
 def test_two_workers_on_postgresql_survive_a_killed_worker(tmp_path, postgres_url):  # noqa: F811
     plain_url = postgres_url.replace("postgresql+psycopg2://", "postgresql://")
     check_killed_worker_study(tmp_path, plain_url, postgres_url, "postgres_kill")
+
+
+@pytest.mark.parametrize("algo", ["cem_td3", "cem_ddpg"])
+def test_the_cem_sampler_gives_arguments_the_cem_algorithms_accept(algo):
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_cem.zoo import register
+
+    register()
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(3):
+        trial = study.ask()
+        kwargs = HYPERPARAMS_SAMPLER[algo](trial, 1, 1, {})
+        for name in ("pop_size", "n_grad", "sigma_init", "damp", "learning_rate", "batch_size", "tau", "gamma"):
+            assert name in kwargs
+        assert kwargs["gradient_budget"] in ("reference", "paper")
+        model = ALGOS[algo]("MlpPolicy", "Pendulum-v1", buffer_size=10, device="cpu", **kwargs)
+        assert model.pop_size == kwargs["pop_size"]
+        # the stored trial converts back to the same arguments (this is how the best config is written)
+        assert HYPERPARAMS_CONVERTER[algo](trial.params) == kwargs
+        study.tell(trial, 0.0)
