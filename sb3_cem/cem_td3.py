@@ -1,6 +1,7 @@
 import copy
 import io
 import pathlib
+import random
 import sys
 import time
 from collections.abc import Iterable
@@ -281,6 +282,8 @@ class CEMTD3(OffPolicyAlgorithm):
         self._n_critic_updates = 0
         self._n_actor_updates = 0
         self._needs_env_reset = False
+        # Set only while saving: the global random generators' states (see save() and load()).
+        self._global_rng_state: dict[str, Any] | None = None
 
         if _init_setup_model:
             self._setup_model()
@@ -546,7 +549,10 @@ class CEMTD3(OffPolicyAlgorithm):
         :return: one evaluation actor per env (eval mode, never trained)
         """
         while len(self._eval_actors) < n_envs:
-            actor = self.policy.make_actor()
+            # Its random initial weights are overwritten: don't draw them from the global generator, whose
+            # stream must not depend on when this happens (a loaded model creates them later).
+            with th.random.fork_rng(devices=[]):
+                actor = self.policy.make_actor()
             actor.set_training_mode(False)
             actor.requires_grad_(False)
             self._eval_actors.append(actor)
@@ -816,7 +822,29 @@ class CEMTD3(OffPolicyAlgorithm):
         :param exclude: name of parameters that should be excluded in addition to the default ones
         :param include: name of parameters that might be excluded but should be included anyway
         """
-        save_atomically(lambda target: super(CEMTD3, self).save(target, exclude=exclude, include=include), path)
+        # The process-wide generators (replay sampling, target noise, ...) travel with the model, so that a
+        # resumed run continues the random streams of an uninterrupted one (load() reseeds them otherwise).
+        self._global_rng_state = self._get_global_rng_state()
+        try:
+            save_atomically(lambda target: super(CEMTD3, self).save(target, exclude=exclude, include=include), path)
+        finally:
+            self._global_rng_state = None
+
+    @staticmethod
+    def _get_global_rng_state() -> dict[str, Any]:
+        """:return: the states of torch's, numpy's and Python's global random generators"""
+        return {
+            "torch": th.get_rng_state().numpy().copy(),
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+        }
+
+    @staticmethod
+    def _set_global_rng_state(state: dict[str, Any]) -> None:
+        """:param state: what ``_get_global_rng_state`` returned"""
+        th.set_rng_state(th.from_numpy(np.asarray(state["torch"], dtype=np.uint8).copy()))
+        np.random.set_state(state["numpy"])
+        random.setstate(state["python"])
 
     @classmethod
     def load(  # type: ignore[override]
@@ -832,6 +860,11 @@ class CEMTD3(OffPolicyAlgorithm):
         """
         Load the model from a zip-file, checking first that the archive is complete.
 
+        The global random generators of torch, numpy and Python are set to the states they had when the file
+        was saved (SB3 reseeds them here with the model's seed), so that ``learn`` continues their streams.
+        The env's own generator is not saved: a resumed run reproduces an uninterrupted one bitwise only
+        when the env's ``reset`` does not depend on it (load resets the env).
+
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on
         :param device: Device on which the code should run.
@@ -843,7 +876,7 @@ class CEMTD3(OffPolicyAlgorithm):
         :return: new model instance with loaded parameters
         """
         check_zip_archive(path)
-        return super().load(
+        model = super().load(
             path,
             env=env,
             device=device,
@@ -852,6 +885,12 @@ class CEMTD3(OffPolicyAlgorithm):
             force_reset=force_reset,
             **kwargs,
         )
+        # SB3's load() reseeds the global generators with the model's seed (in _setup_model); put back the
+        # states they had when the file was saved instead (files from older versions have none).
+        if model._global_rng_state is not None:
+            model._set_global_rng_state(model._global_rng_state)
+            model._global_rng_state = None
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -39,8 +39,8 @@ def short_pendulum() -> gym.Env:
     return gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS)
 
 
-def make_model(algo, seed=0, **kwargs):
-    return algo("MlpPolicy", short_pendulum(), seed=seed, **{**TINY, **kwargs})
+def make_model(algo, seed=0, env=None, **kwargs):
+    return algo("MlpPolicy", env if env is not None else short_pendulum(), seed=seed, **{**TINY, **kwargs})
 
 
 def assert_same_state_dict(first: dict, second: dict) -> None:
@@ -152,6 +152,49 @@ def test_resuming_from_one_file_twice_gives_identical_runs(tmp_path):
         resumed.append(loaded.learn(2 * GENERATION_STEPS, reset_num_timesteps=False))
     assert_same_state_dict(resumed[0].policy.state_dict(), resumed[1].policy.state_dict())
     assert_same_cem(resumed[0].cem, resumed[1].cem)
+
+
+class FixedResetPendulum(gym.Wrapper):
+    """Pendulum whose every episode starts from the same state: resets do not depend on the env's RNG."""
+
+    def reset(self, *, seed=None, options=None):
+        return self.env.reset(seed=0, options=options)
+
+
+def fixed_reset_pendulum() -> gym.Env:
+    return FixedResetPendulum(short_pendulum())
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_resume_is_bitwise_identical_to_an_uninterrupted_run(algo, tmp_path):
+    # learn(A); save; load; learn(B) == learn(A + B): the CEM's RNG and the global torch / numpy / Python
+    # generators (replay sampling, target noise) are restored; load() would otherwise reseed them. The env
+    # is one whose resets do not use its RNG, as load() resets the env and its generator is not saved.
+    uninterrupted = make_model(algo, env=fixed_reset_pendulum()).learn(4 * GENERATION_STEPS)
+
+    model = make_model(algo, env=fixed_reset_pendulum()).learn(2 * GENERATION_STEPS)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    th.manual_seed(1234)  # anything in between must not matter
+    np.random.seed(1234)
+    del model
+    resumed = algo.load(tmp_path / "model.zip", env=fixed_reset_pendulum())
+    resumed.load_replay_buffer(tmp_path / "buffer.pkl")
+    resumed.learn(2 * GENERATION_STEPS, reset_num_timesteps=False)
+
+    assert resumed.num_timesteps == uninterrupted.num_timesteps
+    assert_same_state_dict(uninterrupted.policy.state_dict(), resumed.policy.state_dict())
+    assert_same_cem(uninterrupted.cem, resumed.cem)
+    np.testing.assert_array_equal(uninterrupted.replay_buffer.actions, resumed.replay_buffer.actions)
+
+
+def test_load_restores_the_global_generators_saved_with_the_model(tmp_path):
+    model = make_model(CEMTD3).learn(GENERATION_STEPS)
+    model.save(tmp_path / "model.zip")
+    expected = (th.rand(3), np.random.rand(3))
+    CEMTD3.load(tmp_path / "model.zip")
+    th.testing.assert_close(th.rand(3), expected[0], rtol=0, atol=0)
+    np.testing.assert_array_equal(np.random.rand(3), expected[1])
 
 
 @pytest.mark.parametrize("algo", ALGOS)
