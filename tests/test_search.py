@@ -140,10 +140,10 @@ def test_best_config_trains_with_the_trial_hyperparameters(tmp_path):
 
 
 def worker_command(log_folder: Path, study_name: str, storage: str | None, total: int) -> list[str]:
-    # learning_starts above the budget: each trial is a fixed amount of env stepping (about 2 s),
-    # whatever hyperparameters are sampled.
+    # learning_starts above the budget: each trial is a fixed amount of env stepping (1-3 s),
+    # whatever hyperparameters are sampled: long enough to be killed in the middle of one.
     command = [
-        sys.executable, "-m", "sb3_cem", "train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "3000",
+        sys.executable, "-m", "sb3_cem", "train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "5000",
         "--num-threads", "1", "-f", str(log_folder), "-optimize", "--n-trials", "10",
         "--max-total-trials", str(total), "--sampler", "random", "--pruner", "none", "--n-evaluations", "1",
         "--eval-episodes", "1", "-params", "learning_starts:100000", "--study-name", study_name,
