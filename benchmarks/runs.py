@@ -1,0 +1,199 @@
+"""
+Resumable training runs for the benchmarks: one (algorithm, env, seed) trained in chunks from the hyperparams/
+files through rl-zoo3's ExperimentManager, with an atomic checkpoint (model + replay buffer + learning curve)
+after every chunk. Killing a run at any moment loses at most one chunk; running it again continues it.
+
+Folder of one run::
+
+    <run_dir>/state.json          what is done: timesteps, learning curve, latest checkpoint, finished flag,
+                                  training wall time
+    <run_dir>/checkpoint_<steps>/ model.zip + replay_buffer.pkl of the latest chunk
+    <run_dir>/final_model.zip     the trained model, once finished
+    <run_dir>/zoo/, tensorboard/  rl-zoo's run folders (monitor logs, config) and TensorBoard events
+"""
+
+import argparse
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_cem import zoo
+from sb3_cem.evaluation import evaluate_env
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """
+    One training run.
+
+    :param algo: rl-zoo algorithm id (ddpg, td3, cem_ddpg, cem_td3)
+    :param env_id: Gymnasium id to train on
+    :param seed: the run's seed
+    :param timesteps: env steps to train for (CEM-RL may overshoot by up to one generation)
+    :param checkpoint_every: env steps between checkpoints (and learning-curve points)
+    :param curve_episodes: deterministic episodes of the current policy per learning-curve point (not counted
+        as training steps, as in CEM-RL's own evaluation of the mean actor)
+    :param hyperparams: values that override the hyperparams/<algo>.yml entry
+    :param env_kwargs: keyword arguments of the env, for training and for the learning-curve episodes
+    """
+
+    algo: str
+    env_id: str
+    seed: int
+    timesteps: int
+    checkpoint_every: int
+    curve_episodes: int = 3
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return f"{self.algo}/seed_{self.seed}"
+
+
+def write_json_atomically(path: Path, payload: Any) -> None:
+    """
+    :param path: destination; replaced in one step, so readers never see half a file
+    :param payload: JSON-serialisable data
+    """
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(temporary, path)
+
+
+def read_state(run_dir: Path) -> dict[str, Any]:
+    """
+    :param run_dir: the run's folder
+    :return: its state.json, or the state of a run not started yet
+    """
+    path = run_dir / "state.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    return {"num_timesteps": 0, "curve": [], "checkpoint": None, "finished": False, "train_seconds": 0.0}
+
+
+class ProgressCallback(BaseCallback):
+    """
+    Moves a tqdm bar along with the env steps.
+
+    :param bar: the progress bar (its ``n`` is the run's timesteps)
+    """
+
+    def __init__(self, bar: Any):
+        super().__init__()
+        self.bar = bar
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self.bar.n >= 200:
+            self.bar.update(self.num_timesteps - self.bar.n)
+        return True
+
+
+def build_model(spec: RunSpec, run_dir: Path) -> BaseAlgorithm:
+    """
+    Create the model and its env from the hyperparams file, exactly as ``sb3-cem train`` would.
+
+    :param spec: the run
+    :param run_dir: the run's folder
+    :return: a fresh model
+    """
+    from sb3_cem.search import CEMExperimentManager
+
+    zoo.register()
+    manager = CEMExperimentManager(
+        argparse.Namespace(algo=spec.algo, env=spec.env_id, seed=spec.seed, benchmark=True),
+        spec.algo,
+        spec.env_id,
+        log_folder=str(run_dir / "zoo"),
+        tensorboard_log=str(run_dir / "tensorboard"),
+        n_timesteps=spec.timesteps,
+        eval_freq=-1,
+        hyperparams=dict(spec.hyperparams),
+        env_kwargs=dict(spec.env_kwargs),
+        seed=spec.seed,
+        verbose=0,
+        device="cpu",
+    )
+    model, _ = manager.setup_experiment()
+    return model
+
+
+def save_checkpoint(model: BaseAlgorithm, run_dir: Path, state: dict[str, Any]) -> None:
+    """
+    Write model and replay buffer to a new folder, then point state.json at it, then drop the old folder:
+    a crash at any point leaves a consistent checkpoint behind.
+
+    :param model: the model after a chunk
+    :param run_dir: the run's folder
+    :param state: the run's state, updated in place
+    """
+    folder = run_dir / f"checkpoint_{model.num_timesteps:09d}"
+    folder.mkdir(exist_ok=True)
+    model.save(folder / "model.zip")
+    model.save_replay_buffer(folder / "replay_buffer.pkl")
+    previous = state["checkpoint"]
+    state["checkpoint"] = folder.name
+    state["num_timesteps"] = model.num_timesteps
+    write_json_atomically(run_dir / "state.json", state)
+    if previous and previous != folder.name:
+        shutil.rmtree(run_dir / previous, ignore_errors=True)
+
+
+def curve_point(model: BaseAlgorithm, spec: RunSpec) -> dict[str, float]:
+    """
+    :param model: the model now
+    :param spec: the run
+    :return: the mean deterministic return of the current policy (CEM-RL: the mean actor) at this timestep
+    """
+    records = evaluate_env(model, spec.env_id, spec.curve_episodes, seed=1_000_000 + spec.seed, env_kwargs=spec.env_kwargs)
+    return {"timesteps": model.num_timesteps, "mean_return": float(np.mean([r.reward for r in records]))}
+
+
+def train_run(spec: RunSpec, run_dir: Path, torch_threads: int = 1, bar_position: int = 0) -> Path:
+    """
+    Train one run to ``spec.timesteps``, resuming from its latest checkpoint; skip it when finished.
+
+    :param spec: the run
+    :param run_dir: the run's folder
+    :param torch_threads: torch threads for this process
+    :param bar_position: line of this run's progress bar
+    :return: the path of the final model
+    """
+    from tqdm import tqdm
+
+    th.set_num_threads(torch_threads)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    state = read_state(run_dir)
+    final = run_dir / "final_model.zip"
+    if state["finished"] and final.exists() and state["num_timesteps"] >= spec.timesteps:
+        return final
+    state["finished"] = False  # a larger budget continues a finished run from its last checkpoint
+    model = build_model(spec, run_dir)
+    if state["checkpoint"]:
+        checkpoint = run_dir / state["checkpoint"]
+        model = type(model).load(checkpoint / "model.zip", env=model.get_env(), device="cpu")
+        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+    with tqdm(total=spec.timesteps, initial=model.num_timesteps, desc=spec.name, position=bar_position, leave=True) as bar:
+        callback = ProgressCallback(bar)
+        while model.num_timesteps < spec.timesteps:
+            chunk = min(spec.checkpoint_every, spec.timesteps - model.num_timesteps)
+            start = time.perf_counter()
+            model.learn(chunk, callback=callback, reset_num_timesteps=model.num_timesteps == 0, tb_log_name=spec.algo)
+            state["train_seconds"] = state.get("train_seconds", 0.0) + time.perf_counter() - start
+            state["curve"].append(curve_point(model, spec))
+            save_checkpoint(model, run_dir, state)
+            bar.update(model.num_timesteps - bar.n)
+    model.save(final.with_name("final_model.tmp.zip"))
+    os.replace(final.with_name("final_model.tmp.zip"), final)
+    state["finished"] = True
+    write_json_atomically(run_dir / "state.json", state)
+    return final

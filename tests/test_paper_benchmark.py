@@ -1,0 +1,106 @@
+"""benchmarks/paper.py: the paper's experiment in smoke mode, its outputs, and resuming interrupted runs."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import runs  # noqa: E402
+
+
+def run_paper(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "benchmarks/paper.py", *args], cwd=REPO, capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.fixture(scope="module")
+def smoke_output(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    result = run_paper("--smoke", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out, result
+
+
+def test_smoke_writes_tables_next_to_the_papers_numbers(smoke_output):
+    out, _ = smoke_output
+    tables = (out / "tables.md").read_text()
+    assert "### Flat terrain (training domain)" in tables and "### Rough terrain (unseen)" in tables
+    assert "| CEM-TD3 | paper | 1 x 10 | 17611.41 | 7188.66 | 17130.85 | 26646.49 |" in tables
+    assert "| DDPG | paper | 1 x 10 | -1016.32 | 1686.21 | -613.39 | 254.36 |" in tables
+    for name in ("DDPG", "TD3", "CEM-DDPG", "CEM-TD3"):
+        assert f"| {name} | ours | 2 x 2 |" in tables
+    assert "stratified-bootstrap" in tables and "cost of transport" in tables
+    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_smoke_summary_pools_runs_and_bounds_the_iqm(smoke_output):
+    out, _ = smoke_output
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["algorithms"]) == {"ddpg", "td3", "cem_ddpg", "cem_td3"}
+    for algo, s in summary["algorithms"].items():
+        assert s["runs"] == 2 and s["seeds"] == [0, 1]
+        for env_id in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
+            iqm = s[env_id]["iqm_of_run_means"]
+            assert iqm["ci_low"] <= iqm["iqm"] <= iqm["ci_high"], (algo, env_id)
+            run_means = s[env_id]["per_run_mean_rewards"]
+            assert min(run_means) <= iqm["iqm"] <= max(run_means)
+            result = json.loads((out / "runs" / algo / "seed_0" / "result.json").read_text())
+            assert result["evaluation"][env_id]["episodes"] == 2
+            assert 0.0 <= s[env_id]["fall_rate"] <= 1.0
+
+
+def test_a_second_invocation_skips_finished_runs(smoke_output):
+    out, _ = smoke_output
+    before = (out / "runs" / "td3" / "seed_1" / "result.json").read_text()
+    result = run_paper("--smoke", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "8 of 8 runs already done; 0 to run" in result.stdout
+    assert (out / "runs" / "td3" / "seed_1" / "result.json").read_text() == before
+
+
+def test_an_interrupted_run_continues_from_its_last_checkpoint(tmp_path, monkeypatch):
+    spec = runs.RunSpec(
+        "td3",
+        "QuadrupedFlat-v0",
+        seed=0,
+        timesteps=300,
+        checkpoint_every=100,
+        curve_episodes=1,
+        hyperparams={"learning_starts": 50, "batch_size": 16, "buffer_size": 1000, "policy_kwargs": "dict(net_arch=[16])"},
+        env_kwargs={"episode_length": 30},
+    )
+    real_curve_point = runs.curve_point
+    calls = []
+
+    def crash_on_second_point(model, spec):
+        calls.append(model.num_timesteps)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed mid-run")
+        return real_curve_point(model, spec)
+
+    monkeypatch.setattr(runs, "curve_point", crash_on_second_point)
+    with pytest.raises(KeyboardInterrupt):
+        runs.train_run(spec, tmp_path)
+    state = runs.read_state(tmp_path)
+    assert state["num_timesteps"] == 100 and state["checkpoint"] == "checkpoint_000000100"
+    assert not (tmp_path / "final_model.zip").exists()
+
+    monkeypatch.setattr(runs, "curve_point", real_curve_point)
+    final = runs.train_run(spec, tmp_path)
+    state = runs.read_state(tmp_path)
+    assert [point["timesteps"] for point in state["curve"]] == [100, 200, 300]
+    assert state["finished"] and final.exists()
+    assert sorted(p.name for p in tmp_path.glob("checkpoint_*")) == ["checkpoint_000000300"]  # older ones removed
+
+
+def test_bad_arguments_exit_with_status_2():
+    result = run_paper("--jobs", "64")
+    assert result.returncode == 2 and "--jobs=64" in result.stderr
+    result = run_paper("--algos", "sac")
+    assert result.returncode == 2 and "unknown ['sac']" in result.stderr
