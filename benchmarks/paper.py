@@ -20,13 +20,12 @@ import argparse
 import json
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from runs import RunSpec, read_state, train_run, write_json_atomically
+from runs import RunSpec, is_finished, load_model, read_state, run_in_parallel, train_run, write_json_atomically
 from stats import iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env, summarize
@@ -77,20 +76,6 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, eval_seed
         "wall_seconds": state["train_seconds"],
     }
     write_json_atomically(run_dir / "result.json", result)
-
-
-def load_model(algo: str, path: Path):
-    """
-    :param algo: rl-zoo algorithm id
-    :param path: a saved model
-    :return: the model, on the CPU
-    """
-    from rl_zoo3.utils import ALGOS
-
-    from sb3_cem import zoo
-
-    zoo.register()
-    return ALGOS[algo].load(path, device="cpu")
 
 
 def pooled_reward_stats(results: list[dict[str, Any]], env_id: str) -> dict[str, float]:
@@ -283,33 +268,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     command = " ".join(["python", "benchmarks/paper.py", *(argv if argv is not None else sys.argv[1:])])
     specs = make_specs(args)
     run_dirs = {spec.name: args.out / "runs" / spec.name for spec in specs}
-    pending = [spec for spec in specs if not _finished(run_dirs[spec.name], spec)]
+    pending = [spec for spec in specs if not is_finished(run_dirs[spec.name], spec)]
     threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
     print(f"{len(specs) - len(pending)} of {len(specs)} runs already done; {len(pending)} to run, {args.jobs} at a time")
-    if args.jobs == 1:
-        for spec in pending:
-            run_and_evaluate(spec, run_dirs[spec.name], args.eval_episodes, args.eval_seed, threads, 0)
-    else:
-        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futures = [
-                pool.submit(
-                    run_and_evaluate, spec, run_dirs[spec.name], args.eval_episodes, args.eval_seed, threads, i % args.jobs
-                )
-                for i, spec in enumerate(pending)
-            ]
-            for future in futures:
-                future.result()
+    tasks = [
+        (spec, run_dirs[spec.name], args.eval_episodes, args.eval_seed, threads, i % args.jobs)
+        for i, spec in enumerate(pending)
+    ]
+    run_in_parallel(run_and_evaluate, tasks, args.jobs)
     results: dict[str, list[dict[str, Any]]] = {algo: [] for algo in args.algos}
     for spec in specs:
         results[spec.algo].append(json.loads((run_dirs[spec.name] / "result.json").read_text()))
     summary = write_summary(results, args.out, command)
     print((args.out / "tables.md").read_text())
     return summary
-
-
-def _finished(run_dir: Path, spec: RunSpec) -> bool:
-    path = run_dir / "result.json"
-    return path.exists() and json.loads(path.read_text()).get("timesteps") == spec.timesteps
 
 
 if __name__ == "__main__":

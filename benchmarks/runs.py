@@ -17,6 +17,8 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -197,3 +199,42 @@ def train_run(spec: RunSpec, run_dir: Path, torch_threads: int = 1, bar_position
     state["finished"] = True
     write_json_atomically(run_dir / "state.json", state)
     return final
+
+
+def is_finished(run_dir: Path, spec: RunSpec) -> bool:
+    """
+    :param run_dir: the run's folder
+    :param spec: the run
+    :return: whether the run has a result for this budget
+    """
+    path = run_dir / "result.json"
+    return path.exists() and json.loads(path.read_text()).get("timesteps") == spec.timesteps
+
+
+def load_model(algo: str, path: Path):
+    """
+    :param algo: rl-zoo algorithm id
+    :param path: a saved model
+    :return: the model, on the CPU
+    """
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_cem import zoo
+
+    zoo.register()
+    return ALGOS[algo].load(path, device="cpu")
+
+
+def run_in_parallel(worker: Callable[..., None], tasks: list[tuple], jobs: int) -> None:
+    """
+    :param worker: a module-level function (it runs in another process when ``jobs > 1``)
+    :param tasks: the argument tuples, one call each
+    :param jobs: processes at a time; 1 runs the calls here, one after another
+    """
+    if jobs == 1:
+        for task in tasks:
+            worker(*task)
+        return
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        for future in [pool.submit(worker, *task) for task in tasks]:
+            future.result()
