@@ -40,6 +40,8 @@ class CEMDDPG(CEMTD3):
     :param divide_cov_by_parents: whether to keep the reference code's extra ``1 / parents`` covariance factor
     :param n_eval_episodes: episodes per actor and generation; fitness is their mean return
     :param gradient_budget: ``"reference"`` or ``"paper"``, see ``CEMTD3``
+    :param gradient_schedule: ``"sequential"`` (the reference's) or ``"batched"``, see ``CEMTD3``
+    :param update_dtype: ``"float32"`` or ``"bfloat16"`` (batched schedule only), see ``CEMTD3``
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -74,6 +76,8 @@ class CEMDDPG(CEMTD3):
         divide_cov_by_parents: bool = True,
         n_eval_episodes: int = 1,
         gradient_budget: str = "reference",
+        gradient_schedule: str = "sequential",
+        update_dtype: str = "float32",
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -104,6 +108,8 @@ class CEMDDPG(CEMTD3):
             divide_cov_by_parents=divide_cov_by_parents,
             n_eval_episodes=n_eval_episodes,
             gradient_budget=gradient_budget,
+            gradient_schedule=gradient_schedule,
+            update_dtype=update_dtype,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,

@@ -21,11 +21,13 @@ from torch.nn import functional as F
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from sb3_cem.atomic_save import check_zip_archive, save_atomically
+from sb3_cem.batched import BATCHED_DTYPES, BatchedGradientPhase, MinibatchStream, fast_optimizer_kwargs, stack_losses
 from sb3_cem.sep_cem import SepCEM, check_cem_arguments
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
 GRADIENT_BUDGETS = ("reference", "paper")
+GRADIENT_SCHEDULES = ("sequential", "batched")
 
 
 def check_cem_rl_arguments(
@@ -44,6 +46,8 @@ def check_cem_rl_arguments(
     target_noise_clip: float,
     n_eval_episodes: int,
     gradient_budget: str,
+    gradient_schedule: str = "sequential",
+    update_dtype: str = "float32",
 ) -> None:
     """
     Validate the constructor arguments of the CEM-RL algorithms (SB3 accepts several of them silently).
@@ -64,6 +68,8 @@ def check_cem_rl_arguments(
     :param target_noise_clip: >= 0
     :param n_eval_episodes: >= 1
     :param gradient_budget: one of ``GRADIENT_BUDGETS``
+    :param gradient_schedule: one of ``GRADIENT_SCHEDULES``
+    :param update_dtype: one of ``BATCHED_DTYPES``; other than float32 only with the batched schedule
     :raises ValueError: naming the first argument outside its allowed range
     """
     check_cem_arguments(pop_size, sigma_init, damp, damp_limit)
@@ -89,6 +95,12 @@ def check_cem_rl_arguments(
         raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
     if gradient_budget not in GRADIENT_BUDGETS:
         raise ValueError(f"gradient_budget must be one of {GRADIENT_BUDGETS}, got {gradient_budget!r}")
+    if gradient_schedule not in GRADIENT_SCHEDULES:
+        raise ValueError(f"gradient_schedule must be one of {GRADIENT_SCHEDULES}, got {gradient_schedule!r}")
+    if update_dtype not in BATCHED_DTYPES:
+        raise ValueError(f"update_dtype must be one of {tuple(BATCHED_DTYPES)}, got {update_dtype!r}")
+    if update_dtype != "float32" and gradient_schedule != "batched":
+        raise ValueError(f"update_dtype={update_dtype!r} needs gradient_schedule='batched', got {gradient_schedule!r}")
 
 
 class CEMTD3(OffPolicyAlgorithm):
@@ -147,6 +159,17 @@ class CEMTD3(OffPolicyAlgorithm):
         individuals of the previous generation took: ``"reference"`` (as the code) ``steps // n_grad``
         critic updates, then ``steps`` actor updates; ``"paper"`` (as Algorithm 1 of the paper)
         ``2 * steps // n_grad`` critic updates, then as many actor updates
+    :param gradient_schedule: how the ``n_grad`` actors are trained. ``"sequential"`` is the reference's
+        (``es_grad.py``): for each actor in turn, its critic updates then its actor updates. ``"batched"``
+        (``sb3_cem.batched``; EvoRL's scheme) does the same critic updates in the same order (actor ``i``'s
+        block of updates, its target actions from actor ``i``), then trains all ``n_grad`` actors at once, as
+        stacked weights, each on its own minibatches and with its own fresh Adam. The one difference: every
+        actor ascends the critic as it is after all ``n_grad`` critic blocks, where in the reference actor
+        ``i`` sees it after ``i + 1`` blocks. With ``n_grad=1`` both do the same arithmetic. The batched
+        schedule needs an MLP policy (``MlpPolicy``, Linear layers and element-wise activations).
+    :param update_dtype: ``"float32"``, or ``"bfloat16"`` for the network arithmetic of the batched
+        schedule's updates (matmuls and activations in bf16; master weights, losses, Adam state and soft
+        updates in float32)
     :param policy_delay: TD3's delayed policy updates, adapted to CEM-RL's separate critic and actor phases:
         each improved actor gets ``1 / policy_delay`` of the actor updates its budget gives
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy
@@ -201,6 +224,8 @@ class CEMTD3(OffPolicyAlgorithm):
         divide_cov_by_parents: bool = True,
         n_eval_episodes: int = 1,
         gradient_budget: str = "reference",
+        gradient_schedule: str = "sequential",
+        update_dtype: str = "float32",
         policy_delay: int = 1,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
@@ -232,6 +257,8 @@ class CEMTD3(OffPolicyAlgorithm):
             target_noise_clip=target_noise_clip,
             n_eval_episodes=n_eval_episodes,
             gradient_budget=gradient_budget,
+            gradient_schedule=gradient_schedule,
+            update_dtype=update_dtype,
         )
         super().__init__(
             policy,
@@ -270,6 +297,8 @@ class CEMTD3(OffPolicyAlgorithm):
         self.divide_cov_by_parents = divide_cov_by_parents
         self.n_eval_episodes = n_eval_episodes
         self.gradient_budget = gradient_budget
+        self.gradient_schedule = gradient_schedule
+        self.update_dtype = update_dtype
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -299,6 +328,24 @@ class CEMTD3(OffPolicyAlgorithm):
         # The individual under gradient steps; self.actor_target serves as its target network.
         self._rl_actor = self.policy.make_actor()
         self._rl_actor_batch_norm_stats = get_parameters_by_name(self._rl_actor, ["running_"])
+        self._batched_phase: BatchedGradientPhase | None = None
+        if self.gradient_schedule == "batched":
+            self._batched_phase = BatchedGradientPhase(
+                self.actor,
+                self.critic,
+                self.critic_target,
+                gamma=self.gamma,
+                tau=self.tau,
+                target_policy_noise=self.target_policy_noise,
+                target_noise_clip=self.target_noise_clip,
+                dtype=BATCHED_DTYPES[self.update_dtype],
+            )
+            # The same optimizer with a fused step, when that is available (load() restores its state).
+            self.critic.optimizer = self.policy.optimizer_class(
+                self.critic.parameters(),
+                lr=self.lr_schedule(1),
+                **fast_optimizer_kwargs(self.policy.optimizer_class, self.policy.optimizer_kwargs),
+            )
         # One evaluation actor per env, created on demand (n_envs can change with set_env()).
         self._eval_actors: list[Actor] = []
         self._best_policy: TD3Policy | None = None
@@ -445,7 +492,9 @@ class CEMTD3(OffPolicyAlgorithm):
         self._update_learning_rate([self.critic.optimizer])
         critic_losses: list[float] = []
         actor_losses: list[float] = []
-        for index in range(self.n_grad):
+        if self._batched_phase is not None:
+            critic_losses, actor_losses = self._improve_together(population, n_critic, n_actor)
+        for index in range(self.n_grad if self._batched_phase is None else 0):
             population[index] = self._train_individual(population[index], n_critic, n_actor, critic_losses, actor_losses)
         self.policy.set_training_mode(False)
         self._rl_actor.set_training_mode(False)
@@ -455,6 +504,38 @@ class CEMTD3(OffPolicyAlgorithm):
             "critic_updates": len(critic_losses),
             "actor_updates": len(actor_losses),
         }
+
+    def _improve_together(self, population: np.ndarray, n_critic: int, n_actor: int) -> tuple[list[float], list[float]]:
+        """
+        The batched schedule: the critic updates of every improved individual (in the reference's order,
+        each individual's target actions from its own parameters), then all their actor updates at once.
+
+        :param population: float32 array ``(pop_size, n_params)``, its first ``n_grad`` rows modified in place
+        :param n_critic: critic updates per improved individual
+        :param n_actor: actor updates per improved individual
+        :return: critic losses and actor losses (per individual and update)
+        """
+        assert self._batched_phase is not None and self.replay_buffer is not None
+        phase = self._batched_phase
+        individuals = th.as_tensor(population[: self.n_grad], device=self.device)
+        stream = MinibatchStream(self.replay_buffer, self.batch_size, self._vec_normalize_env)
+        critic_losses: list[th.Tensor] = []
+        for index in range(self.n_grad):
+            remaining = (self.n_grad - index) * n_critic
+            critic_losses += phase.train_critic(individuals[index], n_critic, stream, remaining)
+        stream = MinibatchStream(self.replay_buffer, self.batch_size, self._vec_normalize_env)
+        trained, actor_losses = phase.train_actors(
+            individuals,
+            n_actor,
+            stream,
+            self.policy.optimizer_class,
+            lr=self.lr_schedule(self._current_progress_remaining),
+            **fast_optimizer_kwargs(self.policy.optimizer_class, self.policy.optimizer_kwargs),
+        )
+        population[: self.n_grad] = trained.cpu().numpy()
+        self._n_critic_updates += len(critic_losses)
+        self._n_actor_updates += n_actor * self.n_grad
+        return stack_losses(critic_losses), stack_losses(actor_losses)
 
     def _train_individual(
         self,
@@ -905,6 +986,7 @@ class CEMTD3(OffPolicyAlgorithm):
             "critic_batch_norm_stats_target",
             "_rl_actor",
             "_rl_actor_batch_norm_stats",
+            "_batched_phase",
             "_eval_actors",
             "_best_policy",
         ]

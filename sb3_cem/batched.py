@@ -1,0 +1,369 @@
+"""
+The fast gradient phase of CEM-RL: the ``n_grad`` actors trained together, as one batched computation.
+
+EvoRL (JAX) trains all learning offspring of a generation at once with ``vmap`` against one shared critic;
+here the actors' weights are stacked along a leading dimension and every layer is one ``torch.baddbmm``
+(REFERENCE.md section 2). What this changes against the reference schedule (``es_grad.py``, kept in
+``CEMTD3`` as ``gradient_schedule="sequential"``) is documented in ``CEMTD3``; the arithmetic of one update
+is the same. Also removed here: per-call replay sampling (one gather for many minibatches), critic weight
+gradients during the actor phase (the critic is frozen there), the actor target's soft updates during the
+actor phase (the reference's actor target is only read by the critic phase, which is over by then),
+``.item()`` per update and per-parameter soft updates (``torch._foreach_lerp_``).
+
+With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
+Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
+weights are cast once per update, or once per phase for the networks that do not change in it.
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.td3.policies import Actor
+from torch import nn
+from torch.nn import functional as F
+
+# Activations applied element by element: the same module works on stacked (P, B, n) inputs.
+ELEMENTWISE_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.LeakyReLU, nn.ELU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity)
+BATCHED_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
+
+Weights = list[tuple[th.Tensor, th.Tensor]]
+
+
+class MlpLayout:
+    """
+    The layers of an SB3 MLP (``nn.Sequential`` of ``nn.Linear`` and element-wise activations) and where each
+    weight and bias sits in the network's flat parameter vector (``parameters_to_vector`` order).
+
+    :param net: the MLP
+    :raises ValueError: when ``net`` holds anything else (layer norm, dropout, ...)
+    """
+
+    def __init__(self, net: nn.Sequential):
+        self.steps: list[nn.Module | tuple[int, int]] = []
+        offset = 0
+        for module in net:
+            if isinstance(module, nn.Linear) and module.bias is not None:
+                self.steps.append((module.out_features, module.in_features))
+                offset += module.weight.numel() + module.bias.numel()
+            elif isinstance(module, ELEMENTWISE_ACTIVATIONS):
+                self.steps.append(module)
+            else:
+                raise ValueError(f"gradient_schedule='batched' needs an MLP of Linear layers and activations, got {module}")
+        self.n_params = offset
+
+    def unflatten(self, flat: th.Tensor) -> Weights:
+        """
+        :param flat: ``(P, n_params)`` stacked flat parameter vectors
+        :return: per linear layer, views ``(P, out, in)`` of the weights and ``(P, out)`` of the biases
+        """
+        weights, offset = [], 0
+        for step in self.steps:
+            if isinstance(step, tuple):
+                out_features, in_features = step
+                weight = flat[:, offset : offset + out_features * in_features].view(-1, out_features, in_features)
+                offset += out_features * in_features
+                weights.append((weight, flat[:, offset : offset + out_features]))
+                offset += out_features
+        return weights
+
+    def stacked_forward(self, weights: Weights, x: th.Tensor) -> th.Tensor:
+        """
+        :param weights: stacked weights (what ``unflatten`` returns, possibly cast)
+        :param x: ``(P, B, in)`` one minibatch per network
+        :return: ``(P, B, out)``
+        """
+        layer = 0
+        for step in self.steps:
+            if isinstance(step, tuple):
+                weight, bias = weights[layer]
+                x = th.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+                layer += 1
+            else:
+                x = step(x)
+        return x
+
+    def flatten(self, weights: Weights) -> th.Tensor:
+        """
+        :param weights: stacked ``(P, out, in)`` weights and ``(P, out)`` biases
+        :return: ``(P, n_params)`` flat parameter vectors (the inverse of ``unflatten``)
+        """
+        return th.cat([part.reshape(len(weight), -1) for weight, bias in weights for part in (weight, bias)], dim=1)
+
+    def forward(self, weights: Weights, x: th.Tensor) -> th.Tensor:
+        """
+        :param weights: one network's ``(out, in)`` weights and ``(out,)`` biases per linear layer
+        :param x: ``(B, in)``
+        :return: ``(B, out)``
+        """
+        layer = 0
+        for step in self.steps:
+            if isinstance(step, tuple):
+                x = F.linear(x, *weights[layer])
+                layer += 1
+            else:
+                x = step(x)
+        return x
+
+
+def module_weights(net: nn.Sequential) -> Weights:
+    """
+    :param net: an MLP
+    :return: its linear layers' (weight, bias) parameters, in order
+    """
+    return [(module.weight, module.bias) for module in net if isinstance(module, nn.Linear)]
+
+
+def cast_weights(weights: Weights, dtype: th.dtype) -> Weights:
+    """
+    :param weights: (weight, bias) pairs
+    :param dtype: the compute dtype
+    :return: the pairs in ``dtype`` (the same tensors when they already are; differentiable casts otherwise)
+    """
+    return [(weight.to(dtype), bias.to(dtype)) for weight, bias in weights]
+
+
+def fast_optimizer_kwargs(optimizer_class: type, optimizer_kwargs: dict) -> dict:
+    """
+    :param optimizer_class: the policy's optimizer class
+    :param optimizer_kwargs: its keyword arguments
+    :return: the arguments plus ``fused=True`` for torch's Adam and AdamW when the user chose no implementation:
+        one kernel per step instead of about ten passes over the parameters (same update rule)
+    """
+    if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
+        return {**optimizer_kwargs, "fused": True}
+    return dict(optimizer_kwargs)
+
+
+def check_batched_support(actor: Actor, critic: ContinuousCritic, observation_space: spaces.Space) -> None:
+    """
+    :param actor: the policy's actor
+    :param critic: the policy's critic
+    :param observation_space: the env's observation space
+    :raises ValueError: when the batched schedule cannot run these networks (non-MLP, image or dict inputs)
+    """
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(f"gradient_schedule='batched' needs a 1-D Box observation space, got {observation_space}")
+    for network in (actor, critic):
+        if not isinstance(network.features_extractor, FlattenExtractor):
+            raise ValueError("gradient_schedule='batched' needs SB3's FlattenExtractor (MlpPolicy)")
+    MlpLayout(actor.mu)
+    for q_net in critic.q_networks:
+        MlpLayout(q_net)
+
+
+def sample_minibatches(buffer: ReplayBuffer, n_batches: int, batch_size: int, env: VecNormalize | None) -> ReplayBufferSamples:
+    """
+    ``n_batches`` replay minibatches with one gather and one tensor conversion per field instead of one per
+    minibatch. The indices are drawn from numpy's global generator in the order ``n_batches`` calls of SB3's
+    ``ReplayBuffer.sample`` draw them, so both give the same minibatches.
+
+    :param buffer: the replay buffer (other buffer classes fall back to their own ``sample``)
+    :param n_batches: number of minibatches
+    :param batch_size: size of each
+    :param env: VecNormalize to normalise observations and rewards with, if any
+    :return: fields shaped ``(n_batches, batch_size, ...)``; ``discounts`` is None unless the buffer gives it
+    """
+    if type(buffer) is not ReplayBuffer or buffer.optimize_memory_usage:
+        samples = [buffer.sample(batch_size, env=env) for _ in range(n_batches)]
+        return ReplayBufferSamples(*(None if field[0] is None else th.stack(field) for field in zip(*samples, strict=True)))
+    upper_bound = buffer.buffer_size if buffer.full else buffer.pos
+    batch_inds = np.empty((n_batches, batch_size), dtype=np.int64)
+    env_inds = np.empty((n_batches, batch_size), dtype=np.int64)
+    for index in range(n_batches):
+        batch_inds[index] = np.random.randint(0, upper_bound, size=batch_size)
+        env_inds[index] = np.random.randint(0, high=buffer.n_envs, size=batch_size)
+    dones = buffer.dones[batch_inds, env_inds] * (1 - buffer.timeouts[batch_inds, env_inds])
+    fields = (
+        buffer._normalize_obs(buffer.observations[batch_inds, env_inds], env),
+        buffer.actions[batch_inds, env_inds],
+        buffer._normalize_obs(buffer.next_observations[batch_inds, env_inds], env),
+        dones[..., None],
+        buffer._normalize_reward(buffer.rewards[batch_inds, env_inds][..., None], env),
+    )
+    # Fancy indexing already copied: wrap the arrays without another copy.
+    return ReplayBufferSamples(*(th.as_tensor(field, dtype=th.float32, device=buffer.device) for field in fields))
+
+
+class MinibatchStream:
+    """
+    Replay minibatches drawn ``chunk`` at a time (bounded memory), handed out one or several at a time.
+
+    :param buffer: the replay buffer
+    :param batch_size: minibatch size
+    :param env: VecNormalize of the training env, if any
+    :param chunk: minibatches gathered at once
+    """
+
+    def __init__(self, buffer: ReplayBuffer, batch_size: int, env: VecNormalize | None, chunk: int = 256):
+        self.buffer, self.batch_size, self.env, self.chunk = buffer, batch_size, env, chunk
+        self._samples: ReplayBufferSamples | None = None
+        self._next = self._available = 0
+
+    def take(self, n_batches: int, remaining: int) -> ReplayBufferSamples:
+        """
+        :param n_batches: minibatches wanted now
+        :param remaining: minibatches (including these) this stream will be asked for in the current phase,
+            so that no more are drawn than used (the numpy stream then matches per-call sampling)
+        :return: fields shaped ``(n_batches, batch_size, ...)``
+        """
+        if self._next + n_batches > self._available:
+            size = max(n_batches, min(self.chunk // n_batches * n_batches, remaining))
+            self._samples = sample_minibatches(self.buffer, size, self.batch_size, self.env)
+            self._next, self._available = 0, size
+        assert self._samples is not None
+        start, self._next = self._next, self._next + n_batches
+        return ReplayBufferSamples(*(None if f is None else f[start : self._next] for f in self._samples))
+
+
+class BatchedGradientPhase:
+    """
+    One generation's gradient steps for ``n_grad`` individuals: the shared critic's updates (one after
+    another, as they must be), then all individuals' actor updates together.
+
+    :param actor: an actor of the policy (gives the layout of the individuals' flat vectors)
+    :param critic: the shared critic (trained in place, with its own optimizer)
+    :param critic_target: its target network (soft-updated in place)
+    :param gamma: discount factor
+    :param tau: soft update coefficient
+    :param target_policy_noise: std of the target policy smoothing noise (0: none)
+    :param target_noise_clip: clip of that noise
+    :param dtype: compute dtype of the network arithmetic (float32 or bfloat16)
+    """
+
+    def __init__(
+        self,
+        actor: Actor,
+        critic: ContinuousCritic,
+        critic_target: ContinuousCritic,
+        gamma: float,
+        tau: float,
+        target_policy_noise: float,
+        target_noise_clip: float,
+        dtype: th.dtype = th.float32,
+    ):
+        check_batched_support(actor, critic, actor.observation_space)
+        self.actor_layout = MlpLayout(actor.mu)
+        self.critic_layout = MlpLayout(critic.q_networks[0])
+        self.critic, self.critic_target = critic, critic_target
+        self.gamma, self.tau, self.dtype = gamma, tau, dtype
+        self.target_policy_noise, self.target_noise_clip = target_policy_noise, target_noise_clip
+        self.obs_dim = get_flattened_obs_dim(actor.observation_space)
+        self._critic_params = list(critic.parameters())
+        self._critic_target_params = list(critic_target.parameters())
+
+    def train_critic(
+        self, target_actor: th.Tensor, n_updates: int, stream: MinibatchStream, remaining: int
+    ) -> list[th.Tensor]:
+        """
+        ``n_updates`` TD3 critic updates whose target actions come from ``target_actor`` (the individual's
+        actor target, which is its own parameters during this phase, as in ``es_grad.py``).
+
+        :param target_actor: ``(n_params,)`` flat parameters of the target actor
+        :param n_updates: number of critic updates
+        :param stream: replay minibatches
+        :param remaining: minibatches the stream will still be asked for in this phase, these included
+        :return: the critic losses (0-d tensors)
+        """
+        optimizer = self.critic.optimizer
+        actor_weights = cast_weights([(w[0], b[0]) for w, b in self.actor_layout.unflatten(target_actor[None])], self.dtype)
+        losses = []
+        for update in range(n_updates):
+            data = stream.take(1, remaining - update)
+            obs, actions, next_obs = data.observations[0], data.actions[0], data.next_observations[0]
+            with th.no_grad():
+                next_actions = self.actor_layout.forward(actor_weights, next_obs.to(self.dtype)).float()
+                if self.target_policy_noise > 0:
+                    noise = th.randn_like(next_actions) * self.target_policy_noise
+                    noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                    next_actions = (next_actions + noise).clamp(-1, 1)
+                target_input = th.cat([next_obs, next_actions], dim=1).to(self.dtype)
+                next_q = th.cat(
+                    [
+                        self.critic_layout.forward(cast_weights(module_weights(q_net), self.dtype), target_input)
+                        for q_net in self.critic_target.q_networks
+                    ],
+                    dim=1,
+                ).float()
+                next_q = next_q.min(dim=1, keepdim=True).values
+                discounts = data.discounts[0] if data.discounts is not None else self.gamma
+                target_q = data.rewards[0] + (1 - data.dones[0]) * discounts * next_q
+            current_input = th.cat([obs, actions], dim=1).to(self.dtype)
+            loss = sum(
+                F.mse_loss(
+                    self.critic_layout.forward(cast_weights(module_weights(q_net), self.dtype), current_input).float(),
+                    target_q,
+                )
+                for q_net in self.critic.q_networks
+            )
+            assert isinstance(loss, th.Tensor)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            # The reference soft-updates the critic target after every critic step.
+            with th.no_grad():
+                th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
+            losses.append(loss.detach())
+        return losses
+
+    def train_actors(
+        self, individuals: th.Tensor, n_updates: int, stream: MinibatchStream, optimizer_class: type, **optimizer_kwargs
+    ) -> tuple[th.Tensor, list[th.Tensor]]:
+        """
+        ``n_updates`` deterministic policy-gradient steps (loss ``-Q1``) of every individual at once, each on
+        its own minibatches, against the frozen critic, each with its own fresh Adam (one optimizer over the
+        stacked parameters is the same: Adam is element-wise).
+
+        :param individuals: ``(P, n_params)`` flat parameters (not modified)
+        :param n_updates: actor updates per individual
+        :param stream: replay minibatches
+        :param optimizer_class: the policy's optimizer class
+        :param optimizer_kwargs: its arguments (``lr`` included)
+        :return: the trained ``(P, n_params)`` parameters and the per-update losses (``(P,)`` tensors)
+        """
+        n_individuals = len(individuals)
+        # One leaf tensor per stacked layer (not views of one flat tensor, whose backward would add every
+        # layer's gradient into a zero-filled full-size buffer).
+        stacked = [
+            tensor.detach().clone().requires_grad_(True)
+            for pair in self.actor_layout.unflatten(individuals)
+            for tensor in pair
+        ]
+        weights = list(zip(stacked[::2], stacked[1::2], strict=True))
+        optimizer = optimizer_class(stacked, **optimizer_kwargs)
+        # Frozen critic: no weight gradients are computed, only gradients with respect to the actions.
+        critic_weights = [
+            (w.detach().to(self.dtype), b.detach().to(self.dtype)) for w, b in module_weights(self.critic.q_networks[0])
+        ]
+        losses = []
+        for update in range(n_updates):
+            obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
+            obs_compute = obs.to(self.dtype)
+            actions = self.actor_layout.stacked_forward(cast_weights(weights, self.dtype), obs_compute)
+            q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
+            q_values = self.critic_layout.forward(critic_weights, q_input).view(n_individuals, -1).float()
+            loss = -q_values.mean(dim=1)
+            optimizer.zero_grad(set_to_none=True)
+            # Individuals do not share parameters: the gradient of the sum is each one's own gradient.
+            loss.sum().backward()
+            optimizer.step()
+            losses.append(loss.detach())
+        with th.no_grad():
+            return self.actor_layout.flatten(weights), losses
+
+
+def stack_losses(losses: Sequence[th.Tensor]) -> list[float]:
+    """
+    :param losses: 0-d or 1-d loss tensors
+    :return: all values, in order, read with one conversion
+    """
+    if not losses:
+        return []
+    return th.cat([loss.reshape(-1) for loss in losses]).tolist()

@@ -1,0 +1,141 @@
+"""The batched gradient schedule and bf16 updates of CEMTD3 / CEMDDPG (sb3_cem/batched.py), at tiny budgets."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from torch import nn
+
+from sb3_cem import CEMDDPG, CEMTD3
+from sb3_cem.batched import MlpLayout, sample_minibatches
+
+ALGOS = [CEMTD3, CEMDDPG]
+EPISODE_STEPS = 20
+POP_SIZE = 4
+GENERATION_STEPS = POP_SIZE * EPISODE_STEPS
+TINY = dict(
+    pop_size=POP_SIZE,
+    n_grad=2,
+    learning_starts=40,
+    batch_size=16,
+    buffer_size=10_000,
+    policy_kwargs=dict(net_arch=[16, 16]),
+)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def make_model(algo, **kwargs):
+    return algo("MlpPolicy", gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS), seed=0, **{**TINY, **kwargs})
+
+
+def assert_close_state_dicts(first: dict, second: dict, keys: list[str], atol: float) -> None:
+    for key in keys:
+        th.testing.assert_close(first[key], second[key], rtol=0, atol=atol, msg=key)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_batched_schedule_equals_the_sequential_one_with_one_gradient_actor(algo):
+    # With n_grad = 1 the schedules do the same updates on the same minibatches in the same order;
+    # only float rounding (batched matmuls, fused Adam) may differ.
+    sequential = make_model(algo, n_grad=1, gradient_schedule="sequential").learn(4 * GENERATION_STEPS)
+    batched = make_model(algo, n_grad=1, gradient_schedule="batched").learn(4 * GENERATION_STEPS)
+    assert batched._n_critic_updates == sequential._n_critic_updates > 0
+    assert batched._n_actor_updates == sequential._n_actor_updates > 0
+    # actor_target is the working target of the last individual trained (scratch), not compared.
+    keys = [key for key in sequential.policy.state_dict() if not key.startswith("actor_target")]
+    assert_close_state_dicts(sequential.policy.state_dict(), batched.policy.state_dict(), keys, atol=1e-5)
+    np.testing.assert_allclose(sequential.cem.mean, batched.cem.mean, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("update_dtype", ["float32", "bfloat16"])
+def test_batched_schedule_trains_every_gradient_actor_with_the_reference_budget(update_dtype, monkeypatch):
+    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype=update_dtype)
+    model.learn(GENERATION_STEPS)  # before learning_starts: no gradient steps
+    trained = {}
+    original = model._improve_together
+
+    def spy(population, n_critic, n_actor):
+        before = population.copy()
+        result = original(population, n_critic, n_actor)
+        trained["changed"] = [not np.array_equal(before[i], population[i]) for i in range(len(population))]
+        return result
+
+    monkeypatch.setattr(model, "_improve_together", spy)
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert trained["changed"] == [True, True, False, False]
+    # Reference budget: steps // n_grad critic updates and steps actor updates per improved actor.
+    assert model._n_critic_updates == GENERATION_STEPS
+    assert model._n_actor_updates == 2 * GENERATION_STEPS
+    assert np.all(np.isfinite(model.cem.mean))
+
+
+def test_bfloat16_updates_stay_close_to_float32_ones():
+    float32 = make_model(CEMTD3, gradient_schedule="batched").learn(3 * GENERATION_STEPS)
+    bfloat16 = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(3 * GENERATION_STEPS)
+    first, second = float32.cem.mean, bfloat16.cem.mean
+    assert not np.array_equal(first, second)  # bf16 arithmetic did run
+    # ~8 significant bits: the parameters agree to a few 1e-3 after a generation of updates, not to 1e-6.
+    assert np.max(np.abs(first - second)) < 0.05
+
+
+def test_batched_model_saves_and_loads_with_its_schedule(tmp_path):
+    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(3 * GENERATION_STEPS)
+    model.save(tmp_path / "model.zip")
+    loaded = CEMTD3.load(tmp_path / "model.zip", env=gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS))
+    assert (loaded.gradient_schedule, loaded.update_dtype) == ("batched", "bfloat16")
+    for key, value in model.critic.optimizer.state_dict()["state"].items():
+        assert th.equal(value["exp_avg_sq"], loaded.critic.optimizer.state_dict()["state"][key]["exp_avg_sq"])
+    loaded.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert loaded.cem.generation == 4
+
+
+def test_sampling_many_minibatches_at_once_gives_sb3s_minibatches():
+    buffer = ReplayBuffer(50, gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (2,)), n_envs=2)
+    for step in range(30):
+        obs = np.full((2, 3), step, dtype=np.float32)
+        buffer.add(obs, obs + 0.5, np.ones((2, 2)) * step, np.array([step, -step]), np.array([step % 7 == 0] * 2), [{}, {}])
+    np.random.seed(3)
+    expected = [buffer.sample(8) for _ in range(5)]
+    np.random.seed(3)
+    batches = sample_minibatches(buffer, 5, 8, env=None)
+    for index, sample in enumerate(expected):
+        for field in ("observations", "actions", "next_observations", "dones", "rewards"):
+            assert th.equal(getattr(batches, field)[index], getattr(sample, field)), field
+
+
+def test_mlp_layout_round_trips_flat_parameters_and_matches_the_module():
+    net = nn.Sequential(nn.Linear(3, 5), nn.ReLU(), nn.Linear(5, 2), nn.Tanh())
+    layout = MlpLayout(net)
+    flat = th.nn.utils.parameters_to_vector(net.parameters())
+    stacked = th.stack([flat, 2 * flat])
+    weights = layout.unflatten(stacked)
+    assert th.equal(layout.flatten(weights), stacked)
+    x = th.randn(2, 4, 3)
+    th.testing.assert_close(layout.stacked_forward(weights, x)[0], net(x[0]))
+
+
+def test_mlp_layout_rejects_layers_it_cannot_batch():
+    with pytest.raises(ValueError, match="LayerNorm"):
+        MlpLayout(nn.Sequential(nn.Linear(3, 5), nn.LayerNorm(5), nn.Linear(5, 2)))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(gradient_schedule="parallel"), "gradient_schedule must be one of"),
+        (dict(update_dtype="float16"), "update_dtype must be one of"),
+        (dict(update_dtype="bfloat16"), "needs gradient_schedule='batched'"),
+    ],
+)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_invalid_schedule_or_dtype_raises_value_error_naming_it(algo, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_model(algo, **kwargs)
