@@ -419,13 +419,14 @@ def evaluate_command(argv: list[str]) -> None:
     parser.add_argument("--sweep-max", type=float, default=DEFAULT_SWEEP_MAX, help="largest value swept (from 0)")
     parser.add_argument("--sweep-points", type=int, default=6, help="number of values from 0 to --sweep-max")
     parser.add_argument("--sweep-png", help="robustness curve file (default: difficulty_sweep_<algo>.png next to the model)")
+    parser.add_argument("--env", default=PAPER_ENVS[0], help="training env of the run to find (without --model)")
+    parser.add_argument("-f", "--folder", default="logs", help="log folder to find the run in (without --model)")
+    parser.add_argument("--exp-id", type=int, default=0, help="run number (0: latest)")
     args = parser.parse_args(argv)
     if args.n_episodes < 1:
         raise UsageError(f"--n-episodes must be at least 1, not {args.n_episodes}")
     if args.difficulty_sweep and args.sweep_points < 2:
         raise UsageError(f"--sweep-points must be at least 2, not {args.sweep_points}")
-    if not args.model:
-        raise UsageError("--model is required (a .zip or a run folder)")
     env_ids = list(dict.fromkeys(args.envs))
     agent, stats_path, model_path = prepare(args, env_ids + ([args.sweep_env] if args.difficulty_sweep else []))
     deterministic = not args.stochastic

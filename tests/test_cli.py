@@ -121,6 +121,15 @@ def test_evaluate_accepts_a_run_folder_and_other_env_ids(td3_pendulum_run, tmp_p
     assert "| TD3 |" in result.stdout and "| Pendulum-v1 | 1 | n/a |" in result.stdout
 
 
+def test_evaluate_without_model_finds_the_latest_run_of_the_training_env(td3_pendulum_run, work_dir):
+    result = sb3_cem("evaluate", "--algo", "td3", "--env", "Pendulum-v1", "--envs", "Pendulum-v1", "-n", "1", "--json",
+                     "found.json", cwd=work_dir)  # fmt: skip
+    check_ok(result)
+    assert json.loads((work_dir / "found.json").read_text())["model"].endswith("Pendulum-v1_1/Pendulum-v1.zip")
+    missing = sb3_cem("evaluate", "--algo", "td3", "--env", "Pendulum-v1", "-f", "nowhere", cwd=work_dir)
+    assert missing.returncode == 2 and "no trained td3 model for Pendulum-v1 under nowhere" in missing.stderr
+
+
 def test_enjoy_finds_the_latest_run_in_the_log_folder(td3_pendulum_run, work_dir):
     result = sb3_cem("enjoy", "--algo", "td3", "--env", "Pendulum-v1", "--no-render", "-n", "1", cwd=work_dir)
     check_ok(result)
