@@ -159,6 +159,20 @@ def check_batched_support(actor: Actor, critic: ContinuousCritic, observation_sp
         MlpLayout(q_net)
 
 
+def batched_actor_layout(actor: Actor, critic: ContinuousCritic, observation_space: spaces.Space) -> MlpLayout | None:
+    """
+    :param actor: the policy's actor
+    :param critic: the policy's critic
+    :param observation_space: the env's observation space
+    :return: the actor's layout when the batched code can run these networks, None otherwise
+    """
+    try:
+        check_batched_support(actor, critic, observation_space)
+    except ValueError:
+        return None
+    return MlpLayout(actor.mu)
+
+
 def sample_minibatches(buffer: ReplayBuffer, n_batches: int, batch_size: int, env: VecNormalize | None) -> ReplayBufferSamples:
     """
     ``n_batches`` replay minibatches with one gather and one tensor conversion per field instead of one per

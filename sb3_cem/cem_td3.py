@@ -21,7 +21,14 @@ from torch.nn import functional as F
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from sb3_cem.atomic_save import check_zip_archive, save_atomically
-from sb3_cem.batched import BATCHED_DTYPES, BatchedGradientPhase, MinibatchStream, fast_optimizer_kwargs, stack_losses
+from sb3_cem.batched import (
+    BATCHED_DTYPES,
+    BatchedGradientPhase,
+    MinibatchStream,
+    batched_actor_layout,
+    fast_optimizer_kwargs,
+    stack_losses,
+)
 from sb3_cem.sep_cem import SepCEM, check_cem_arguments
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
@@ -348,6 +355,10 @@ class CEMTD3(OffPolicyAlgorithm):
             )
         # One evaluation actor per env, created on demand (n_envs can change with set_env()).
         self._eval_actors: list[Actor] = []
+        # With several envs and an MLP actor, one batched forward per step drives all envs: the assigned
+        # individuals' weights stacked, one row per env (sb3_cem.batched); None otherwise.
+        self._rollout_layout = batched_actor_layout(self.actor, self.critic, self.observation_space)
+        self._rollout_weights: th.Tensor | None = None
         self._best_policy: TD3Policy | None = None
         self.policy.set_training_mode(False)
         # load() calls _setup_model() after restoring the saved attributes: the CEM state restored
@@ -658,6 +669,11 @@ class CEMTD3(OffPolicyAlgorithm):
         :return: actions scaled to [-1, 1] (what the replay buffer stores), shape ``(n_envs, action_dim)``
         """
         observation, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+        if self._rollout_weights is not None and self._rollout_layout is not None:
+            with th.no_grad():
+                weights = self._rollout_layout.unflatten(self._rollout_weights)
+                actions = self._rollout_layout.stacked_forward(weights, observation.float().unsqueeze(1))  # type: ignore[union-attr]
+            return actions.cpu().numpy().reshape((len(assignment), *self.action_space.shape))
         actors = self._evaluation_actors(len(assignment))
         with th.no_grad():
             actions = [
@@ -677,7 +693,17 @@ class CEMTD3(OffPolicyAlgorithm):
         """
         individual = queue.pop(0) if queue else None
         assignment[env_index] = individual
-        if individual is not None:
+        if self._rollout_layout is not None and len(assignment) > 1:
+            if self._rollout_weights is None or len(self._rollout_weights) != len(assignment):
+                self._rollout_weights = th.zeros((len(assignment), self._rollout_layout.n_params), device=self.device)
+            # An env without an individual is driven by the mean actor.
+            with th.no_grad():
+                self._rollout_weights[env_index] = (
+                    th.as_tensor(population[individual], device=self.device)
+                    if individual is not None
+                    else parameters_to_vector(self.actor.parameters())
+                )
+        elif individual is not None:
             self._set_actor_parameters(self._evaluation_actors(len(assignment))[env_index], population[individual])
 
     def _reset_env(self) -> None:
@@ -988,6 +1014,8 @@ class CEMTD3(OffPolicyAlgorithm):
             "_rl_actor_batch_norm_stats",
             "_batched_phase",
             "_eval_actors",
+            "_rollout_layout",
+            "_rollout_weights",
             "_best_policy",
         ]
 

@@ -139,3 +139,27 @@ def test_mlp_layout_rejects_layers_it_cannot_batch():
 def test_invalid_schedule_or_dtype_raises_value_error_naming_it(algo, kwargs, message):
     with pytest.raises(ValueError, match=message):
         make_model(algo, **kwargs)
+
+
+def test_parallel_rollouts_act_with_one_stacked_forward_equal_to_each_individuals_actor():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("Pendulum-v1", n_envs=3, seed=0)
+    model = CEMTD3("MlpPolicy", env, seed=0, **TINY)
+    model._setup_learn(1)
+    population = model.cem.ask().astype(np.float32)
+    assignment = [None, None, None]
+    queue = [2, 0]
+    for env_index in range(3):
+        model._assign(assignment, env_index, queue, population)
+    assert assignment == [2, 0, None] and model._rollout_weights is not None
+    stacked = model._population_actions(assignment)
+
+    observation = th.as_tensor(model._last_obs)
+    actor = model.policy.make_actor()
+    for env_index, individual in enumerate(assignment):
+        parameters = population[individual] if individual is not None else model.cem.mean.astype(np.float32)
+        model._set_actor_parameters(actor, parameters)
+        with th.no_grad():
+            expected = actor(observation[env_index : env_index + 1]).numpy()[0]
+        np.testing.assert_allclose(stacked[env_index], expected, rtol=0, atol=1e-6)
