@@ -3,7 +3,8 @@ A throw-away PostgreSQL server for tests: ``initdb`` into a temp folder, ``pg_ct
 stopped and deleted afterwards. Nothing needs to be running beforehand.
 
 ``initdb`` refuses to run as root, so as root the cluster belongs to the ``postgres`` user (or ``nobody``)
-and the server binaries run through ``runuser``. The fixture skips only when the binaries are absent.
+and the server binaries run through ``runuser``. The fixture skips only when the binaries are absent, and
+not even then under ``SB3_CEM_REQUIRE_POSTGRES=1`` (set by ``.ci/run``): there a missing server fails the tests.
 """
 
 import os
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+REQUIRED = os.environ.get("SB3_CEM_REQUIRE_POSTGRES") == "1"
 PG_BIN_DIRS = [Path("/usr/lib/postgresql/15/bin"), *sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True)]
 
 
@@ -43,8 +45,18 @@ def server_user() -> str | None:
         except KeyError:
             continue
         return name
-    pytest.skip("running as root and neither a 'postgres' nor a 'nobody' user exists to run PostgreSQL")
+    skip_unless_required("running as root and neither a 'postgres' nor a 'nobody' user exists to run PostgreSQL")
     return None
+
+
+def skip_unless_required(reason: str) -> None:
+    """
+    :param reason: why PostgreSQL can't run here
+    :raises pytest.fail.Exception: under ``SB3_CEM_REQUIRE_POSTGRES=1``; otherwise the test is skipped
+    """
+    if REQUIRED:
+        pytest.fail(f"SB3_CEM_REQUIRE_POSTGRES=1 but {reason}")
+    pytest.skip(reason)
 
 
 def free_port() -> int:
@@ -64,7 +76,7 @@ def postgres_url() -> Iterator[str]:
     """
     pg_bin = find_pg_bin()
     if pg_bin is None:
-        pytest.skip("PostgreSQL server binaries (initdb, pg_ctl) not found")
+        skip_unless_required("PostgreSQL server binaries (initdb, pg_ctl) not found")
     user = server_user()
     root = Path(tempfile.mkdtemp(prefix="sb3_cem_pg_"))
     data, log = root / "data", root / "server.log"
