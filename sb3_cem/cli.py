@@ -27,6 +27,17 @@ class UsageError(Exception):
     """Bad input from the user: ``sb3-cem`` prints the message on one line and exits with status 2."""
 
 
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose errors are :class:`UsageError` (one line, exit status 2), not a usage block."""
+
+    def error(self, message: str):  # type: ignore[override]
+        """
+        :param message: argparse's description of the problem
+        :raises UsageError: always
+        """
+        raise UsageError(message)
+
+
 def train(argv: list[str]) -> None:
     """
     ``sb3-cem train``: check the arguments that can be checked before anything is built, then hand the
@@ -39,7 +50,7 @@ def train(argv: list[str]) -> None:
     from sb3_cem import zoo
     from sb3_cem.search import CEMExperimentManager, SearchSettings, make_storage
 
-    ours = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    ours = CommandParser(add_help=False, allow_abbrev=False)
     ours.add_argument("--heartbeat-interval", type=int, default=60)
     ours.add_argument("--grace-period", type=int, default=120)
     ours.add_argument("--max-retry", type=int, default=3)
@@ -57,7 +68,7 @@ def train(argv: list[str]) -> None:
         rl_zoo3.train.train()
         return
 
-    known = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    known = CommandParser(add_help=False, allow_abbrev=False)
     known.add_argument("--algo")
     known.add_argument("--env")
     known.add_argument("-conf", "--conf-file")

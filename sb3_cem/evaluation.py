@@ -355,14 +355,17 @@ def json_ready(value: Any) -> Any:
     return value
 
 
-def common_parser(description: str) -> argparse.ArgumentParser:
+def common_parser(command: str, description: str) -> argparse.ArgumentParser:
     """
+    :param command: the subcommand's name, shown in ``--help``
     :param description: the command's help text
     :return: a parser with the options shared by evaluate, enjoy and record-video
     """
     from rl_zoo3.utils import StoreDict
 
-    parser = argparse.ArgumentParser(description=description)
+    from sb3_cem.cli import CommandParser
+
+    parser = CommandParser(prog=f"sb3-cem {command}", description=description)
     parser.add_argument("--algo", required=True, help="algorithm id: ddpg, td3, cem_ddpg, cem_td3")
     parser.add_argument("--model", help="saved model .zip, or a run folder (logs/<algo>/<env>_<n>)")
     parser.add_argument("--load-best", action="store_true", help="in a run folder, use best_model.zip")
@@ -409,7 +412,7 @@ def evaluate_command(argv: list[str]) -> None:
 
     :param argv: the arguments after ``evaluate``
     """
-    parser = common_parser("Evaluate a trained agent with the paper's protocol.")
+    parser = common_parser("evaluate", "Evaluate a trained agent with the paper's protocol.")
     parser.add_argument("--envs", nargs="+", default=list(PAPER_ENVS), help="terrains, training terrain first")
     parser.add_argument("-n", "--n-episodes", type=int, default=10, help="rollouts per terrain")
     parser.add_argument("--json", help="write the results to this JSON file")
@@ -487,7 +490,7 @@ def enjoy_command(argv: list[str]) -> None:
 
     :param argv: the arguments after ``enjoy``
     """
-    parser = common_parser("Run a trained agent.")
+    parser = common_parser("enjoy", "Run a trained agent.")
     parser.add_argument("--env", required=True, help="Gymnasium id")
     parser.add_argument("-f", "--folder", default="logs", help="log folder to find the run in (without --model)")
     parser.add_argument("--exp-id", type=int, default=0, help="run number (0: latest)")

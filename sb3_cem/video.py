@@ -57,7 +57,7 @@ def record_video_command(argv: list[str]) -> None:
     from sb3_cem.evaluation import common_parser, make_eval_env, prepare
     from sb3_cem.zoo import check_spaces
 
-    parser = common_parser("Write an MP4 of a trained agent.")
+    parser = common_parser("record-video", "Write an MP4 of a trained agent.")
     parser.add_argument("--env", required=True, help="Gymnasium id")
     parser.add_argument("-f", "--folder", default="logs", help="log folder to find the run in (without --model)")
     parser.add_argument("--exp-id", type=int, default=0, help="run number (0: latest)")

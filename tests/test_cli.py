@@ -179,6 +179,11 @@ BAD_INPUT = {
     "model that is not a zip": (["evaluate", "--algo", "td3", "--model", "{not_zip}"], "not a saved model"),
     "corrupt model": (["evaluate", "--algo", "td3", "--model", "{junk_zip}"], "cannot load"),
     "observation space mismatch": (["evaluate", "--algo", "td3", "--model", "{run}", "-n", "1"], "does not match"),
+    "evaluate without --algo": (["evaluate", "--model", "{run}"], "the following arguments are required: --algo"),
+    "non-integer search option": (
+        ["train", "--algo", "td3", "--env", "Pendulum-v1", "--heartbeat-interval", "abc"],
+        "argument --heartbeat-interval: invalid int value: 'abc'",
+    ),
     "malformed storage URL": (
         ["train", "--algo", "td3", "--env", "Pendulum-v1", "-optimize", "--storage", "nosuchdb://x/y"],
         "cannot open optuna storage 'nosuchdb://x/y'",
