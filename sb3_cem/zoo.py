@@ -6,6 +6,7 @@ rl-zoo3 has no plugin hook: its ``--algo`` choices and ``-optimize`` samplers ar
 """
 
 import importlib
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -131,9 +132,13 @@ def register() -> None:
 
 def hyperparams_folder() -> Path:
     """
-    :return: the ``hyperparams/`` folder of this checkout (next to the ``sb3_cem`` package)
+    :return: the ``hyperparams/`` folder of this checkout (next to the ``sb3_cem`` package) when there is one,
+        else the copy a non-editable install puts in ``<prefix>/share/sb3-cem/hyperparams`` (setup.cfg data_files)
     """
-    return Path(__file__).resolve().parent.parent / "hyperparams"
+    checkout = Path(__file__).resolve().parent.parent / "hyperparams"
+    if checkout.is_dir():
+        return checkout
+    return Path(sys.prefix) / "share" / "sb3-cem" / "hyperparams"
 
 
 def default_conf_file(algo: str) -> str:
