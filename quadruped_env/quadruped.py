@@ -175,6 +175,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
     # ------------------------------------------------------------------ model
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """:return: the robot of ``assets/quadruped.xml`` on this env's ground, compiled through ``MjSpec``"""
         spec = mujoco.MjSpec.from_file(self.fullpath)
         if self.terrain == "rough":
             add_rough_ground(spec, self.terrain_layout)
@@ -205,6 +206,11 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
     # ------------------------------------------------------------------ reset
     def reset_model(self) -> np.ndarray:
+        """
+        Draw a new terrain (rough only) from ``np_random``, then stand the robot just above the ground.
+
+        :return: the first observation
+        """
         ground = 0.0
         if self.terrain_layout is not None:
             self.terrain_heights = rough_terrain_heights(self.terrain_layout, self.np_random)
@@ -233,9 +239,11 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         return self._last_observation
 
     def _get_reset_info(self) -> dict[str, Any]:
+        """:return: the terrain-invariant metrics at reset (all zero)"""
         return {"x_distance": 0.0, "forward_velocity": 0.0, "fell": False, "energy": 0.0, "physics_diverged": False}
 
     def _upload_terrain_to_renderers(self) -> None:
+        """Upload the height field to every open rendering context."""
         # Collisions see new hfield_data at once; an existing OpenGL context needs it uploaded again.
         hfield_id = self.model.hfield(HFIELD_NAME).id
         for viewer in getattr(self.mujoco_renderer, "_viewers", {}).values():
@@ -244,6 +252,11 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """
+        :param action: target joint angles (rad), shape (8,); clipped to [-0.7, 0.7]
+        :return: observation, reward, terminated, truncated, info (reward terms and metrics)
+        :raises ValueError: on a wrong shape or a NaN / infinite element
+        """
         action = _checked_action(action, self.model.nu)
         data = self.data
         previous_joint_angles = data.qpos[7:].copy()
@@ -292,6 +305,11 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         return observation, sum(terms.values()), fell and self.terminate_when_fallen, truncated, info
 
     def _observation(self, previous_joint_angles: np.ndarray, orientation: tuple[float, float, float]) -> np.ndarray:
+        """
+        :param previous_joint_angles: joint angles one control step earlier (rad)
+        :param orientation: roll, pitch, yaw of the torso now (rad)
+        :return: the scaled float32 observation, laid out as :attr:`observation_structure`
+        """
         data = self.data
         raw = np.concatenate(
             (
@@ -307,6 +325,10 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         return (raw * self._inverse_scales).astype(np.float32)
 
     def _physics_diverged(self, time_before: float) -> bool:
+        """
+        :param time_before: simulation time before the control step
+        :return: whether MuJoCo reset the simulation during the step (a blow-up)
+        """
         # On a blow-up MuJoCo calls mj_resetData (time restarts from 0) and then counts a warning.
         if self.data.time < time_before + 0.5 * self._control_dt:
             return True
@@ -314,12 +336,18 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         return any(warnings[kind] for kind in DIVERGENCE_WARNINGS)
 
     def _diverged_step(self, truncated: bool) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """End the episode on the last finite observation, with a zero reward, rather than teleport."""
+        """
+        End the episode on the last finite observation, with a zero reward, rather than teleport.
+        A blow-up is not a fall: ``fell`` stays False, so fall rates count only real falls.
+
+        :param truncated: whether the time limit was reached on this step too
+        :return: the step's observation, reward, terminated, truncated, info
+        """
         info = {
             **dict.fromkeys(REWARD_TERMS, 0.0),
             "x_distance": self._x_distance,
             "forward_velocity": 0.0,
-            "fell": True,
+            "fell": False,
             "energy": self._energy,
             "physics_diverged": True,
         }
@@ -327,7 +355,11 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
 
 def _as_slice(indices: list[int]) -> slice | list[int]:
-    """An evenly spaced index list as a slice (numpy's basic indexing is several times faster than fancy)."""
+    """
+    :param indices: increasing indices
+    :return: them as a slice when evenly spaced (numpy's basic indexing is several times faster than fancy),
+        else unchanged
+    """
     step = indices[1] - indices[0]
     if step > 0 and indices == list(range(indices[0], indices[-1] + 1, step)):
         return slice(indices[0], indices[-1] + 1, step)
@@ -359,6 +391,17 @@ def _validate_arguments(
     max_tilt: float,
     reset_noise_scale: float,
 ) -> None:
+    """
+    :param terrain: see :class:`QuadrupedEnv` for this and every other parameter
+    :param terrain_amplitude: must be >= 0
+    :param terrain_cell_size: must be > 0
+    :param episode_length: must be >= 1
+    :param frame_skip: must be >= 1
+    :param min_torso_height: must be >= 0
+    :param max_tilt: must be in (0, pi]
+    :param reset_noise_scale: must be >= 0
+    :raises ValueError: naming the first argument out of its range
+    """
     if terrain not in TERRAINS:
         raise ValueError(f"terrain={terrain!r} is not one of {TERRAINS}")
     if not terrain_amplitude >= 0:

@@ -40,18 +40,22 @@ class RoughTerrainLayout:
 
     @property
     def half_extent_x(self) -> float:
+        """Half the field's extent along x, as MuJoCo's hfield ``size[0]``."""
         return (self.ncol - 1) * self.cell_size / 2
 
     @property
     def half_extent_y(self) -> float:
+        """Half the field's extent along y, as MuJoCo's hfield ``size[1]``."""
         return (self.nrow - 1) * self.cell_size / 2
 
     @property
     def centre_x(self) -> float:
+        """World x of the field's centre."""
         return self.x_min + self.half_extent_x
 
     @property
     def elevation_range(self) -> float:
+        """MuJoCo's hfield ``size[2]``: the elevation of a normalised height of 1."""
         # MuJoCo needs a positive height-field size even for an amplitude of 0 (a flat field).
         return max(self.amplitude, 1e-6)
 
@@ -98,14 +102,7 @@ def add_rough_ground(spec: mujoco.MjSpec, layout: RoughTerrainLayout) -> None:
         contype=0,
         conaffinity=1,
     )
-    spec.worldbody.add_geom(
-        name="floor",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0.0, 0.0, 0.05],
-        material="grid",
-        contype=0,
-        conaffinity=1,
-    )
+    add_flat_ground(spec)
 
 
 def rough_terrain_heights(layout: RoughTerrainLayout, rng: np.random.Generator) -> np.ndarray:

@@ -325,6 +325,7 @@ def test_physics_blow_up_ends_the_episode_without_teleport():
     assert info["physics_diverged"] and terminated
     np.testing.assert_array_equal(obs, last_obs)  # the last finite observation, not MuJoCo's reset state
     assert reward == 0.0 and np.isfinite(obs).all()
+    assert not info["fell"]  # a blow-up is reported as such, not counted as a fall
     _, info = env.reset(seed=1)
     assert not info["physics_diverged"]
     _, _, _, _, info = env.step(np.zeros(8))
