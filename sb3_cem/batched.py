@@ -74,17 +74,18 @@ class MlpLayout:
                 offset += out_features
         return weights
 
-    def stacked_forward(self, weights: Weights, x: th.Tensor) -> th.Tensor:
+    def stacked_forward(self, weights: Weights, x: th.Tensor, transposed: bool = False) -> th.Tensor:
         """
         :param weights: stacked weights (what ``unflatten`` returns, possibly cast)
         :param x: ``(P, B, in)`` one minibatch per network
+        :param transposed: whether the weights are stored ``(P, in, out)`` instead of ``(P, out, in)``
         :return: ``(P, B, out)``
         """
         layer = 0
         for step in self.steps:
             if isinstance(step, tuple):
                 weight, bias = weights[layer]
-                x = th.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+                x = th.baddbmm(bias.unsqueeze(1), x, weight if transposed else weight.transpose(1, 2))
                 layer += 1
             else:
                 x = step(x)
@@ -344,11 +345,12 @@ class BatchedGradientPhase:
         """
         n_individuals = len(individuals)
         # One leaf tensor per stacked layer (not views of one flat tensor, whose backward would add every
-        # layer's gradient into a zero-filled full-size buffer).
+        # layer's gradient into a zero-filled full-size buffer), weights stored (P, in, out) so that neither
+        # the forward nor the bf16 -> fp32 cast of the weight gradient works on a transposed layout.
         stacked = [
-            tensor.detach().clone().requires_grad_(True)
-            for pair in self.actor_layout.unflatten(individuals)
-            for tensor in pair
+            part.detach().clone(memory_format=th.contiguous_format).requires_grad_(True)
+            for weight, bias in self.actor_layout.unflatten(individuals)
+            for part in (weight.transpose(1, 2), bias)
         ]
         weights = list(zip(stacked[::2], stacked[1::2], strict=True))
         optimizer = optimizer_class(stacked, **optimizer_kwargs)
@@ -360,7 +362,7 @@ class BatchedGradientPhase:
         for update in range(n_updates):
             obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
             obs_compute = obs.to(self.dtype)
-            actions = self.actor_layout.stacked_forward(cast_weights(weights, self.dtype), obs_compute)
+            actions = self.actor_layout.stacked_forward(cast_weights(weights, self.dtype), obs_compute, transposed=True)
             q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
             q_values = self.critic_layout.forward(critic_weights, q_input).view(n_individuals, -1).float()
             loss = -q_values.mean(dim=1)
@@ -370,7 +372,7 @@ class BatchedGradientPhase:
             optimizer.step()
             losses.append(loss.detach())
         with th.no_grad():
-            return self.actor_layout.flatten(weights), losses
+            return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
 
 
 def stack_losses(losses: Sequence[th.Tensor]) -> list[float]:
