@@ -141,7 +141,12 @@ class CEMTD3(OffPolicyAlgorithm):
 
     With several envs the individuals are evaluated in parallel, one per env; an env with no individual
     left to evaluate keeps stepping with the mean actor (those transitions are stored and counted, not
-    scored) until the generation ends, and is then reset.
+    scored) until the generation ends, and is then reset. With an MLP actor the envs' actions come from one
+    forward of the assigned actors' stacked weights per step (``sb3_cem.batched``), not one forward per env.
+
+    ``save()`` also stores the states of torch's, numpy's and Python's global random generators and ``load()``
+    restores them, so that ``learn(A); save; load; learn(B)`` repeats ``learn(A + B)`` bitwise when the env's
+    resets do not draw from the env's own generator (which SB3 reseeds on load and which is not saved).
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, ...)
     :param env: The environment to learn from (if registered in Gym, can be str); needs a bounded Box action space
