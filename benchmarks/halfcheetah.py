@@ -13,7 +13,6 @@ benchmarks/results/halfcheetah/): tables.md, summary.json, learning_curves.png, 
 """
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -23,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from runs import RunSpec, is_finished, load_model, read_state, run_in_parallel, train_run, write_json_atomically
+from runs import RunSpec, load_model, read_state, run_all, train_run, write_json_atomically
 from stats import iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env
@@ -154,15 +153,7 @@ def main(argv: list[str] | None = None) -> None:
         for algo in ALGOS
         for seed in range(args.seeds)
     ]
-    run_dirs = {spec.name: args.out / "runs" / spec.name for spec in specs}
-    pending = [spec for spec in specs if not is_finished(run_dirs[spec.name], spec)]
-    threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
-    print(f"{len(specs) - len(pending)} of {len(specs)} runs already done; {len(pending)} to run, {args.jobs} at a time")
-    tasks = [(spec, run_dirs[spec.name], args.eval_episodes, threads, i % args.jobs) for i, spec in enumerate(pending)]
-    run_in_parallel(run_and_evaluate, tasks, args.jobs)
-    results = {
-        algo: [json.loads((run_dirs[s.name] / "result.json").read_text()) for s in specs if s.algo == algo] for algo in ALGOS
-    }
+    results = run_all(specs, args.out, run_and_evaluate, (args.eval_episodes,), args.jobs, args.threads)
     write_summary(results, args.out, command)
     print((args.out / "tables.md").read_text())
 

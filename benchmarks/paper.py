@@ -17,7 +17,6 @@ benchmarks/runs.py), so the work can span several sittings. Writes to --out (def
 """
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from runs import RunSpec, is_finished, load_model, read_state, run_in_parallel, train_run, write_json_atomically
+from runs import RunSpec, load_model, read_state, run_all, train_run, write_json_atomically
 from stats import iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env, summarize
@@ -267,18 +266,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     command = " ".join(["python", "benchmarks/paper.py", *(argv if argv is not None else sys.argv[1:])])
     specs = make_specs(args)
-    run_dirs = {spec.name: args.out / "runs" / spec.name for spec in specs}
-    pending = [spec for spec in specs if not is_finished(run_dirs[spec.name], spec)]
-    threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
-    print(f"{len(specs) - len(pending)} of {len(specs)} runs already done; {len(pending)} to run, {args.jobs} at a time")
-    tasks = [
-        (spec, run_dirs[spec.name], args.eval_episodes, args.eval_seed, threads, i % args.jobs)
-        for i, spec in enumerate(pending)
-    ]
-    run_in_parallel(run_and_evaluate, tasks, args.jobs)
-    results: dict[str, list[dict[str, Any]]] = {algo: [] for algo in args.algos}
-    for spec in specs:
-        results[spec.algo].append(json.loads((run_dirs[spec.name] / "result.json").read_text()))
+    results = run_all(specs, args.out, run_and_evaluate, (args.eval_episodes, args.eval_seed), args.jobs, args.threads)
     summary = write_summary(results, args.out, command)
     print((args.out / "tables.md").read_text())
     return summary

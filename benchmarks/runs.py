@@ -238,3 +238,30 @@ def run_in_parallel(worker: Callable[..., None], tasks: list[tuple], jobs: int) 
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         for future in [pool.submit(worker, *task) for task in tasks]:
             future.result()
+
+
+def run_all(
+    specs: list[RunSpec], out: Path, worker: Callable[..., None], worker_args: tuple, jobs: int, threads: int | None
+) -> dict[str, list[dict[str, Any]]]:
+    """
+    Run every spec that has no result yet, ``jobs`` at a time, and collect all results.
+
+    :param specs: the runs
+    :param out: the benchmark's output folder; run folders are ``<out>/runs/<algo>/seed_<n>``
+    :param worker: called as ``worker(spec, run_dir, *worker_args, threads, progress_bar_line)``; writes
+        ``<run_dir>/result.json``
+    :param worker_args: the worker's arguments after the run folder
+    :param jobs: runs at a time
+    :param threads: torch threads per run (None: cores // jobs)
+    :return: per algorithm, the result.json of each of its runs, in spec order
+    """
+    run_dirs = {spec.name: out / "runs" / spec.name for spec in specs}
+    pending = [spec for spec in specs if not is_finished(run_dirs[spec.name], spec)]
+    threads = threads or max(1, (os.cpu_count() or 1) // jobs)
+    print(f"{len(specs) - len(pending)} of {len(specs)} runs already done; {len(pending)} to run, {jobs} at a time")
+    tasks = [(spec, run_dirs[spec.name], *worker_args, threads, i % jobs) for i, spec in enumerate(pending)]
+    run_in_parallel(worker, tasks, jobs)
+    results: dict[str, list[dict[str, Any]]] = {}
+    for spec in specs:
+        results.setdefault(spec.algo, []).append(json.loads((run_dirs[spec.name] / "result.json").read_text()))
+    return results
