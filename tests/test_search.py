@@ -239,3 +239,29 @@ def test_the_cem_sampler_gives_arguments_the_cem_algorithms_accept(algo):
         # the stored trial converts back to the same arguments (this is how the best config is written)
         assert HYPERPARAMS_CONVERTER[algo](trial.params) == kwargs
         study.tell(trial, 0.0)
+
+
+def test_cem_td3_search_end_to_end_then_train_from_the_best_config(tmp_path):
+    """-optimize with our CEM sampler, TPE and the median pruner; the best trial's yml trains a model."""
+    search = [
+        sys.executable, "-m", "sb3_cem", "train", "--algo", "cem_td3", "--env", "Pendulum-v1", "-n", "400",
+        "--num-threads", "1", "-f", str(tmp_path / "logs"), "-optimize", "--n-trials", "2", "--sampler", "tpe",
+        "--pruner", "median", "--n-evaluations", "1", "--eval-episodes", "1", "--study-name", "cem",
+        "-params", "learning_starts:100000", "--verbose", "0",
+    ]  # fmt: skip
+    result = subprocess.run(search, cwd=tmp_path, env=worker_env(), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    study = optuna.load_study(study_name="cem", storage=default_storage_url(str(tmp_path / "logs")))
+    complete = [t for t in study.trials if t.state == TrialState.COMPLETE]
+    assert len(complete) == 2 and {"pop_size", "n_grad", "sigma_init", "gradient_budget"} <= set(complete[0].params)
+    best = tmp_path / "logs" / "cem_td3" / "cem_best.yml"
+    train = [
+        sys.executable, "-m", "sb3_cem", "train", "--algo", "cem_td3", "--env", "Pendulum-v1", "-n", "200",
+        "--num-threads", "1", "-f", str(tmp_path / "logs"), "--conf-file", str(best), "--eval-freq", "-1",
+        "-params", "learning_starts:100000",
+    ]  # fmt: skip
+    result = subprocess.run(train, cwd=tmp_path, env=worker_env(), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    # rl-zoo numbers run folders per (algo, env): the search made _1, the training run is _2
+    assert (tmp_path / "logs" / "cem_td3" / "Pendulum-v1_2" / "Pendulum-v1.zip").is_file()
+    assert f"Loading hyperparameters from: {best}" in result.stdout
