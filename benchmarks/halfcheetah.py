@@ -13,7 +13,6 @@ benchmarks/results/halfcheetah/): tables.md, summary.json, learning_curves.png, 
 """
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from runs import RunSpec, load_model, read_state, run_all, train_run, write_json_atomically
+from runs import RunSpec, check_run_arguments, load_model, read_state, run_all, run_arguments, train_run, write_json_atomically
 from stats import iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env
@@ -109,25 +108,16 @@ def write_summary(results: dict[str, list[dict[str, Any]]], out: Path, command: 
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=3, help="seeds per algorithm (0 .. N-1)")
-    parser.add_argument("--timesteps", type=int, default=100_000, help="training env steps per run (equal for both)")
-    parser.add_argument("--jobs", type=int, default=1, help=f"parallel runs (at most the {os.cpu_count()} cores)")
-    parser.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
-    parser.add_argument("--curve-episodes", type=int, default=3, help="episodes per learning-curve point")
-    parser.add_argument("--eval-episodes", type=int, default=10, help="final test episodes per run")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores // jobs)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "halfcheetah", help="output folder")
-    parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    """
+    :param argv: the command line (default: ``sys.argv[1:]``)
+    :return: the options, checked
+    """
+    parser = run_arguments(__doc__.split("\n\n")[0], Path(__file__).parent / "results" / "halfcheetah")
     args = parser.parse_args(argv)
     if args.smoke:
         args.seeds, args.timesteps, args.checkpoint_every, args.curve_episodes, args.eval_episodes = 2, 200, 100, 1, 2
         args.threads = 1
-    for name in ("seeds", "timesteps", "jobs", "checkpoint_every", "curve_episodes", "eval_episodes"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
-    if args.jobs > (os.cpu_count() or 1):
-        parser.error(f"--jobs={args.jobs} exceeds the {os.cpu_count()} cores")
+    check_run_arguments(parser, args)
     return args
 
 

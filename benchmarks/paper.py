@@ -17,14 +17,13 @@ benchmarks/runs.py), so the work can span several sittings. Writes to --out (def
 """
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from runs import RunSpec, load_model, read_state, run_all, train_run, write_json_atomically
+from runs import RunSpec, check_run_arguments, load_model, read_state, run_all, run_arguments, train_run, write_json_atomically
 from stats import iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env, summarize
@@ -213,27 +212,18 @@ def tables_markdown(summary: dict[str, Any], results: dict[str, list[dict[str, A
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=3, help="seeds per algorithm (0 .. N-1)")
-    parser.add_argument("--timesteps", type=int, default=100_000, help="training env steps per run")
-    parser.add_argument("--jobs", type=int, default=1, help=f"parallel runs (at most the {os.cpu_count()} cores)")
+    """
+    :param argv: the command line (default: ``sys.argv[1:]``)
+    :return: the options, checked
+    """
+    parser = run_arguments(__doc__.split("\n\n")[0], Path(__file__).parent / "results" / "paper")
     parser.add_argument("--algos", nargs="+", default=list(PAPER_ALGOS), help="subset of ddpg td3 cem_ddpg cem_td3")
-    parser.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
-    parser.add_argument("--curve-episodes", type=int, default=3, help="episodes per learning-curve point")
-    parser.add_argument("--eval-episodes", type=int, default=10, help="test rollouts per terrain (the paper: 10)")
     parser.add_argument("--eval-seed", type=int, default=0, help="reset seed of the first test rollout")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores // jobs)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "paper", help="output folder")
-    parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
     args = parser.parse_args(argv)
     if args.smoke:
         args.seeds, args.timesteps, args.checkpoint_every, args.curve_episodes, args.eval_episodes = 2, 300, 150, 1, 2
         args.threads = 1  # tiny networks: a second thread only adds synchronisation
-    for name in ("seeds", "timesteps", "jobs", "checkpoint_every", "curve_episodes", "eval_episodes"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
-    if args.jobs > (os.cpu_count() or 1):
-        parser.error(f"--jobs={args.jobs} exceeds the {os.cpu_count()} cores")
+    check_run_arguments(parser, args)
     unknown = sorted(set(args.algos) - set(PAPER_ALGOS))
     if unknown:
         parser.error(f"--algos: unknown {unknown}, choose from {list(PAPER_ALGOS)}")

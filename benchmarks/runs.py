@@ -265,3 +265,36 @@ def run_all(
     for spec in specs:
         results.setdefault(spec.algo, []).append(json.loads((run_dirs[spec.name] / "result.json").read_text()))
     return results
+
+
+def run_arguments(description: str, default_out: Path) -> argparse.ArgumentParser:
+    """
+    :param description: the benchmark's one-line description
+    :param default_out: its default output folder
+    :return: a parser with the options every training benchmark has (seeds, budget, jobs, checkpoints, ...)
+    """
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per algorithm (0 .. N-1)")
+    parser.add_argument("--timesteps", type=int, default=100_000, help="training env steps per run")
+    parser.add_argument("--jobs", type=int, default=1, help=f"parallel runs (at most the {os.cpu_count()} cores)")
+    parser.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
+    parser.add_argument("--curve-episodes", type=int, default=3, help="episodes per learning-curve point")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="final test rollouts (per terrain)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores // jobs)")
+    parser.add_argument("--out", type=Path, default=default_out, help="output folder")
+    parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    return parser
+
+
+def check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """
+    :param parser: the parser that read ``args`` (its ``error`` exits with status 2)
+    :param args: the options of :func:`run_arguments`
+    """
+    for name in ("seeds", "timesteps", "jobs", "checkpoint_every", "curve_episodes", "eval_episodes"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads={args.threads} must be >= 1")
+    if args.jobs > (os.cpu_count() or 1):
+        parser.error(f"--jobs={args.jobs} exceeds the {os.cpu_count()} cores")
