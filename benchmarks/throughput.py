@@ -2,14 +2,19 @@
 Training speed of SB3's TD3 and DDPG and of our CEMTD3 and CEMDDPG on QuadrupedFlat-v0, as ratios in one run.
 
 All four use the same networks (400-300) and batch size (100, CEM-RL's), each at its default gradient budget
-(TD3/DDPG: one critic update per env step, actor every policy_delay; CEM-RL: the reference budget). Each model is
+(TD3/DDPG: one critic update per env step, actor every policy_delay; CEM-RL: the reference budget). CEMTD3 and
+CEMDDPG run in the variants named by ``--variants``: ``sequential`` (the reference's schedule in fp32, columns
+``cem_td3`` and ``cem_ddpg``), ``batched`` (``gradient_schedule="batched"``) and ``batched_bf16`` (the same with
+``update_dtype="bfloat16"``), columns ``cem_td3_<variant>``. Each model is
 first trained past ``learning_starts``, then measured in interleaved rounds (TD3, DDPG, CEMTD3, CEMDDPG, TD3, ...)
 so that machine drift cancels; medians over rounds. One round is ``--chunk-steps`` env steps for TD3/DDPG and one
 generation for CEM-RL.
 
 Reported per algorithm: env steps/s, gradient updates/s (critic and actor optimizer steps), the achieved GFLOP/s
 inside the updates (FLOPs per update counted by ``torch.utils.flop_counter`` on SB3's own TD3 update, the same
-arithmetic CEM-RL does per update), against the machine's fp32 matmul peak measured here, and memory.
+arithmetic CEM-RL's sequential schedule does per update; the batched schedule's updates are counted on the model
+itself, as they skip the critic's weight gradients in the actor phase), against the machine's fp32 matmul peak
+measured here (bf16 variants also against the bf16 peak), and memory.
 
     python benchmarks/throughput.py                     # writes benchmarks/results/throughput.{txt,json}
     python benchmarks/throughput.py --smoke --out /tmp/x   # seconds, tiny networks, for the tests
@@ -35,9 +40,29 @@ from torch.utils.flop_counter import FlopCounterMode
 
 import quadruped_env  # noqa: F401  (registers the ids)
 from sb3_cem import CEMDDPG, CEMTD3
+from sb3_cem.batched import MinibatchStream
 
 ALGORITHMS = {"td3": TD3, "ddpg": DDPG, "cem_td3": CEMTD3, "cem_ddpg": CEMDDPG}
-RATIOS = (("cem_td3", "td3"), ("cem_ddpg", "ddpg"))
+# CEM-RL variants: constructor arguments; "sequential" keeps the plain column names cem_td3 / cem_ddpg.
+VARIANTS = {
+    "sequential": {"gradient_schedule": "sequential"},
+    "batched": {"gradient_schedule": "batched"},
+    "batched_bf16": {"gradient_schedule": "batched", "update_dtype": "bfloat16"},
+}
+
+
+def column(algorithm: str, variant: str) -> str:
+    """
+    :param algorithm: cem_td3 or cem_ddpg
+    :param variant: key of :data:`VARIANTS`
+    :return: the name of its column in the report
+    """
+    return algorithm if variant == "sequential" else f"{algorithm}_{variant}"
+
+
+def baseline(name: str) -> str:
+    """:param name: a column name; :return: the SB3 algorithm it is compared with (td3 or ddpg)"""
+    return "td3" if name.startswith("cem_td3") or name == "td3" else "ddpg"
 
 
 def rss_mib() -> float:
@@ -49,14 +74,17 @@ def rss_mib() -> float:
     return float("nan")
 
 
-def matmul_peak_gflops(size: tuple[int, int, int] = (256, 400, 300), seconds: float = 1.0) -> float:
+def matmul_peak_gflops(
+    size: tuple[int, int, int] = (256, 400, 300), seconds: float = 1.0, dtype: th.dtype = th.float32
+) -> float:
     """
-    :param size: (m, k, n) of the fp32 matmul timed
+    :param size: (m, k, n) of the matmul timed
     :param seconds: time spent measuring
-    :return: the median GFLOP/s of repeated ``m x k @ k x n`` fp32 matmuls, at the current torch thread count
+    :param dtype: its dtype
+    :return: the median GFLOP/s of repeated ``m x k @ k x n`` matmuls, at the current torch thread count
     """
     m, k, n = size
-    a, b = th.randn(m, k), th.randn(k, n)
+    a, b = th.randn(m, k, dtype=dtype), th.randn(k, n, dtype=dtype)
     for _ in range(50):
         a @ b
     rates = []
@@ -90,14 +118,41 @@ def flops_per_update(net_arch: list[int], batch_size: int, n_critics: int) -> tu
     probe.learn(batch_size + 1)
 
     def counted(n_updates_before: int) -> float:
-        probe._n_updates = n_updates_before  # TD3 updates the actor when _n_updates % policy_delay == 0
+        # TD3's train() increments _n_updates first, then updates the actor when _n_updates % policy_delay == 0.
+        probe._n_updates = n_updates_before
         with FlopCounterMode(display=False) as counter:
             probe.train(gradient_steps=1, batch_size=batch_size)
         return float(counter.get_total_flops())
 
-    critic_only = counted(1)
-    critic_and_actor = counted(0)
+    critic_only = counted(0)
+    critic_and_actor = counted(1)
     return critic_only, critic_and_actor - critic_only
+
+
+def cem_flops_per_update(model: CEMTD3) -> tuple[float, float]:
+    """
+    FLOPs of one critic update and of one actor update as a CEM-RL model does them, counted on the model itself
+    (call after measuring: it does one critic update and one round of actor updates).
+
+    :param model: a warmed-up CEMTD3 / CEMDDPG
+    :return: (critic update FLOPs, actor update FLOPs)
+    """
+    individuals = th.as_tensor(model.cem.ask()[: model.n_grad].astype("float32"))
+    with FlopCounterMode(display=False) as critic_counter:
+        if model._batched_phase is None:
+            model._critic_update()
+        else:
+            stream = MinibatchStream(model.replay_buffer, model.batch_size, None)
+            model._batched_phase.train_critic(individuals[0], 1, stream, 1)
+    with FlopCounterMode(display=False) as actor_counter:
+        if model._batched_phase is None:
+            model._actor_update(th.optim.Adam(model._rl_actor.parameters()))
+            n_actor_updates = 1
+        else:
+            stream = MinibatchStream(model.replay_buffer, model.batch_size, None)
+            model._batched_phase.train_actors(individuals, 1, stream, th.optim.Adam, lr=1e-3)
+            n_actor_updates = model.n_grad
+    return float(critic_counter.get_total_flops()), actor_counter.get_total_flops() / n_actor_updates
 
 
 class UpdateMeter:
@@ -126,16 +181,19 @@ class UpdateMeter:
 
     def count(self, optimizer: th.optim.Optimizer) -> None:
         """:param optimizer: the optimizer that just stepped"""
+        if isinstance(self.model, CEMTD3):  # counted from the model's own counters (a batched step is n_grad)
+            return
         if optimizer is self.model.critic.optimizer:
             self.critic_updates += 1
         else:
             self.actor_updates += 1
 
 
-def make_model(name: str, args: argparse.Namespace) -> BaseAlgorithm:
+def make_model(name: str, args: argparse.Namespace, variant: str = "sequential") -> BaseAlgorithm:
     """
     :param name: key of :data:`ALGORITHMS`
     :param args: the command line
+    :param variant: key of :data:`VARIANTS` (CEM-RL only)
     :return: the model, with the shared network, batch size and warm-up length
     """
     kwargs: dict[str, Any] = {
@@ -148,7 +206,12 @@ def make_model(name: str, args: argparse.Namespace) -> BaseAlgorithm:
     if name.startswith("cem_"):
         kwargs["pop_size"] = args.pop_size
         kwargs["n_grad"] = args.pop_size // 2  # CEM-RL's default ratio (5 of 10)
-    return ALGORITHMS[name]("MlpPolicy", gym.make("QuadrupedFlat-v0", episode_length=args.episode_length), **kwargs)
+        kwargs.update(VARIANTS[variant])
+    # No early termination on a fall: every episode lasts episode_length steps, so every CEM-RL generation has
+    # pop_size * episode_length steps and its gradient budget is exactly (1 + n_grad) updates per env step
+    # (with falls it is steps(previous generation) / steps(this one) times that, which drifts between rounds).
+    env = gym.make("QuadrupedFlat-v0", episode_length=args.episode_length, terminate_when_fallen=False)
+    return ALGORITHMS[name]("MlpPolicy", env, **kwargs)
 
 
 def measure_round(model: BaseAlgorithm, meter: UpdateMeter, name: str, chunk_steps: int) -> dict[str, float]:
@@ -159,12 +222,16 @@ def measure_round(model: BaseAlgorithm, meter: UpdateMeter, name: str, chunk_ste
     :param chunk_steps: env steps of one round for TD3 / DDPG (CEM-RL runs one generation)
     :return: env steps, updates and seconds of this round
     """
+    if isinstance(model, CEMTD3):
+        meter.critic_updates, meter.actor_updates = model._n_critic_updates, model._n_actor_updates
     steps_before, critic_before, actor_before = model.num_timesteps, meter.critic_updates, meter.actor_updates
     update_seconds_before = meter.update_seconds
     target = model.num_timesteps + (1 if name.startswith("cem_") else chunk_steps)
     start = time.perf_counter()
     model.learn(target - model.num_timesteps, reset_num_timesteps=False)
     seconds = time.perf_counter() - start
+    if isinstance(model, CEMTD3):
+        meter.critic_updates, meter.actor_updates = model._n_critic_updates, model._n_actor_updates
     return {
         "env_steps": model.num_timesteps - steps_before,
         "critic_updates": meter.critic_updates - critic_before,
@@ -174,12 +241,14 @@ def measure_round(model: BaseAlgorithm, meter: UpdateMeter, name: str, chunk_ste
     }
 
 
-def summarise(name: str, rounds: list[dict[str, float]], flops: tuple[float, float], peak: float) -> dict[str, float]:
+def summarise(
+    rounds: list[dict[str, float]], flops: tuple[float, float], peak: float, bf16_peak: float | None = None
+) -> dict[str, float]:
     """
-    :param name: key of :data:`ALGORITHMS`
     :param rounds: what :func:`measure_round` returned, per round
     :param flops: FLOPs of one critic update and one actor update
-    :param peak: the machine's matmul peak (GFLOP/s)
+    :param peak: the machine's fp32 matmul peak (GFLOP/s)
+    :param bf16_peak: its bf16 matmul peak, for a model computing in bf16 (None otherwise)
     :return: medians over rounds of the rates
     """
     critic_flops, actor_flops = flops
@@ -191,7 +260,7 @@ def summarise(name: str, rounds: list[dict[str, float]], flops: tuple[float, flo
         (r["critic_updates"] * critic_flops + r["actor_updates"] * actor_flops) / max(r["update_seconds"], 1e-9) / 1e9
         for r in rounds
     ]
-    return {
+    summary = {
         "env_steps_per_s": median([r["env_steps"] / r["seconds"] for r in rounds]),
         "updates_per_s": median([(r["critic_updates"] + r["actor_updates"]) / r["seconds"] for r in rounds]),
         "updates_per_env_step": median([(r["critic_updates"] + r["actor_updates"]) / r["env_steps"] for r in rounds]),
@@ -200,6 +269,9 @@ def summarise(name: str, rounds: list[dict[str, float]], flops: tuple[float, flo
         "fraction_of_matmul_peak": median(gflops) / peak,
         "env_steps_measured": float(sum(r["env_steps"] for r in rounds)),
     }
+    if bf16_peak is not None:
+        summary["fraction_of_bf16_matmul_peak"] = median(gflops) / bf16_peak
+    return summary
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -213,12 +285,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--episode-length", type=int, default=1000, help="QuadrupedFlat-v0 episode length")
     parser.add_argument("--buffer-size", type=int, default=300_000, help="replay buffer size for all four")
     parser.add_argument("--threads", type=int, default=th.get_num_threads(), help="torch threads")
+    parser.add_argument(
+        "--variants",
+        default=",".join(VARIANTS),
+        help=f"comma-separated CEM-RL variants to measure, of {', '.join(VARIANTS)}",
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results", help="folder for the results")
     args = parser.parse_args(argv)
     if args.smoke:
         args.rounds, args.chunk_steps, args.learning_starts = 2, 100, 200
         args.net_arch, args.pop_size, args.episode_length, args.buffer_size = [32, 32], 2, 50, 10_000
+        args.threads = 1  # two threads on a busy 2-core machine can be 10x slower (OpenMP contention)
+    args.variants = [variant for variant in args.variants.split(",") if variant]
+    unknown = [variant for variant in args.variants if variant not in VARIANTS]
+    if unknown or not args.variants:
+        parser.error(f"--variants={','.join(args.variants)}: choose among {', '.join(VARIANTS)}")
     for name in ("rounds", "chunk_steps", "batch_size", "threads", "pop_size", "episode_length"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
@@ -229,14 +311,19 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     th.set_num_threads(args.threads)
     peak = matmul_peak_gflops(seconds=0.2 if args.smoke else 2.0)
+    bf16_peak = matmul_peak_gflops(seconds=0.2 if args.smoke else 2.0, dtype=th.bfloat16)
     flops = {n_critics: flops_per_update(args.net_arch, args.batch_size, n_critics) for n_critics in (1, 2)}
 
+    columns = {"td3": ("td3", None), "ddpg": ("ddpg", None)}
+    for variant in args.variants:
+        for algorithm in ("cem_td3", "cem_ddpg"):
+            columns[column(algorithm, variant)] = (algorithm, variant)
     models, meters, memory = {}, {}, {}
     active: list[UpdateMeter] = []
     hook = register_optimizer_step_post_hook(lambda optimizer, *_: active[0].count(optimizer))
-    for name in ALGORITHMS:
+    for name, (algorithm, variant) in columns.items():
         before = rss_mib()
-        models[name] = make_model(name, args)
+        models[name] = make_model(algorithm, args, variant or "sequential")
         meters[name] = UpdateMeter(models[name], "_improve_by_gradient" if name.startswith("cem_") else "train")
         active[:] = [meters[name]]
         # Warm up past learning_starts; CEM-RL also needs one generation with gradient steps done.
@@ -245,25 +332,37 @@ def main(argv: list[str] | None = None) -> dict:
             models[name].learn(1, reset_num_timesteps=False)
         memory[name] = rss_mib() - before
 
-    rounds: dict[str, list[dict[str, float]]] = {name: [] for name in ALGORITHMS}
+    rounds: dict[str, list[dict[str, float]]] = {name: [] for name in columns}
     for _ in range(args.rounds):
         for name, model in models.items():
             active[:] = [meters[name]]
             rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
     hook.remove()
 
-    summary = {name: summarise(name, rounds[name], flops[2 if name in ("td3", "cem_td3") else 1], peak) for name in ALGORITHMS}
+    model_flops = {
+        name: cem_flops_per_update(model) if isinstance(model, CEMTD3) else flops[2 if name == "td3" else 1]
+        for name, model in models.items()
+    }
+    summary = {
+        name: summarise(rounds[name], model_flops[name], peak, bf16_peak if "bf16" in name else None) for name in columns
+    }
     result = {
         "command": " ".join(["python", "benchmarks/throughput.py", *(argv if argv is not None else sys.argv[1:])]),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}",
         "torch_threads": args.threads,
         "settings": {key: value for key, value in vars(args).items() if key not in ("out", "smoke")},
         "matmul_peak_gflops_fp32_256x400x300": peak,
+        "matmul_peak_gflops_bf16_256x400x300": bf16_peak,
         "flops_per_update": {f"{n}_critics": {"critic": c, "actor": a} for n, (c, a) in flops.items()},
+        "flops_per_update_by_column": {name: {"critic": c, "actor": a} for name, (c, a) in model_flops.items()},
         "algorithms": summary,
         "memory_growth_mib": memory,
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "ratios": {f"{a}/{b}": summary[a]["env_steps_per_s"] / summary[b]["env_steps_per_s"] for a, b in RATIOS},
+        "ratios": {
+            f"{name}/{baseline(name)}": summary[name]["env_steps_per_s"] / summary[baseline(name)]["env_steps_per_s"]
+            for name in columns
+            if name.startswith("cem_")
+        },
         "rounds": rounds,
     }
     write_report(result, args.out)
@@ -278,15 +377,17 @@ def write_report(result: dict, out: Path) -> None:
     lines = [
         f"# {result['command']}",
         f"# {result['machine']}, {result['torch_threads']} torch threads; settings {result['settings']}",
-        f"fp32 matmul peak (256x400x300): {result['matmul_peak_gflops_fp32_256x400x300']:.1f} GFLOP/s",
-        f"{'algorithm':<10} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
-        f" {'of peak':>8} {'memory MiB':>11}",
+        f"matmul peak (256x400x300): fp32 {result['matmul_peak_gflops_fp32_256x400x300']:.1f} GFLOP/s,"
+        f" bf16 {result['matmul_peak_gflops_bf16_256x400x300']:.1f} GFLOP/s",
+        f"{'algorithm':<21} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
+        f" {'of fp32 peak':>12} {'of bf16 peak':>12} {'memory MiB':>11}",
     ]
     for name, s in result["algorithms"].items():
+        bf16 = f"{s['fraction_of_bf16_matmul_peak']:12.0%}" if "fraction_of_bf16_matmul_peak" in s else f"{'':>12}"
         lines.append(
-            f"{name:<10} {s['env_steps_per_s']:12.1f} {s['updates_per_s']:10.1f} {s['updates_per_env_step']:9.2f}"
-            f" {s['update_time_fraction']:10.0%} {s['update_gflops']:8.1f} {s['fraction_of_matmul_peak']:8.0%}"
-            f" {result['memory_growth_mib'][name]:11.0f}"
+            f"{name:<21} {s['env_steps_per_s']:12.1f} {s['updates_per_s']:10.1f} {s['updates_per_env_step']:9.2f}"
+            f" {s['update_time_fraction']:10.0%} {s['update_gflops']:8.1f} {s['fraction_of_matmul_peak']:12.0%}"
+            f" {bf16} {result['memory_growth_mib'][name]:11.0f}"
         )
     lines += [f"{ratio} env steps/s: {value:.2f}" for ratio, value in result["ratios"].items()]
     lines.append(f"peak RSS of the whole run: {result['peak_rss_mib']:.0f} MiB")

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -19,24 +21,35 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     algorithms = report["algorithms"]
-    assert set(algorithms) == {"td3", "ddpg", "cem_td3", "cem_ddpg"}
+    cem_columns = {f"{algo}{suffix}" for algo in ("cem_td3", "cem_ddpg") for suffix in ("", "_batched", "_batched_bf16")}
+    assert set(algorithms) == {"td3", "ddpg"} | cem_columns
     for name, summary in algorithms.items():
         assert summary["env_steps_per_s"] > 0 and summary["updates_per_s"] > 0, name
         assert 0 < summary["update_gflops"] and 0 < summary["fraction_of_matmul_peak"] < 1, name
+    assert 0 < algorithms["cem_td3_batched_bf16"]["fraction_of_bf16_matmul_peak"] < 1
     # SB3's TD3: one critic update per env step and an actor update every second one.
     assert algorithms["td3"]["updates_per_env_step"] == 1.5
     assert algorithms["ddpg"]["updates_per_env_step"] == 2.0
-    # CEM-RL's reference budget with n_grad of pop_size 2 = 1: steps critic + steps actor updates per generation.
-    assert algorithms["cem_td3"]["updates_per_env_step"] == 2.0
+    # CEM-RL's reference budget with n_grad of pop_size 2 = 1: steps critic + steps actor updates per generation,
+    # whatever the schedule (a batched step of n_grad actors counts n_grad updates).
+    for name in cem_columns:
+        assert algorithms[name]["updates_per_env_step"] == 2.0, name
     ratio = algorithms["cem_td3"]["env_steps_per_s"] / algorithms["td3"]["env_steps_per_s"]
     assert report["ratios"]["cem_td3/td3"] == ratio
+    assert set(report["ratios"]) == {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns}
     flops = report["flops_per_update"]
     assert flops["2_critics"]["critic"] > flops["1_critics"]["critic"] > 0
+    assert flops["2_critics"]["actor"] > 0 and flops["1_critics"]["actor"] > 0
+    # Counted on SB3's TD3 and on our model: the same critic update arithmetic.
+    assert report["flops_per_update_by_column"]["cem_td3"]["critic"] == flops["2_critics"]["critic"]
+    # The batched actor update skips the critic's weight gradients: fewer FLOPs than the sequential one.
+    by_column = report["flops_per_update_by_column"]
+    assert by_column["cem_td3_batched"]["actor"] < by_column["cem_td3"]["actor"]
+    assert by_column["cem_td3_batched"]["critic"] == by_column["cem_td3"]["critic"]
     assert "cem_td3/td3 env steps/s" in (tmp_path / "throughput.txt").read_text()
 
 
-def test_throughput_rejects_bad_arguments_with_exit_status_2():
-    result = subprocess.run(
-        [sys.executable, "benchmarks/throughput.py", "--rounds", "0"], cwd=REPO, capture_output=True, text=True
-    )
-    assert result.returncode == 2 and "--rounds=0" in result.stderr
+@pytest.mark.parametrize("argument, message", [(["--rounds", "0"], "--rounds=0"), (["--variants", "fast"], "--variants=fast")])
+def test_throughput_rejects_bad_arguments_with_exit_status_2(argument, message):
+    result = subprocess.run([sys.executable, "benchmarks/throughput.py", *argument], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 2 and message in result.stderr
