@@ -165,6 +165,9 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         self._inverse_scales = 1.0 / observation_divisors()
         self._shin_rows = _as_slice([self.model.body(f"{leg}_shin").id for leg in LEG_NAMES])
         self._control_dt = self.dt
+        # Views into MuJoCo's buffers, which live as long as self.data: cheaper than the bindings' properties.
+        self._qpos, self._qvel, self._cfrc_ext = self.data.qpos, self.data.qvel, self.data.cfrc_ext
+        self._actuator_force, self._actuator_velocity = self.data.actuator_force, self.data.actuator_velocity
         self._stand_height, self._foot_xy_at_reset = self._standing_pose()
         self._last_observation = np.zeros(OBSERVATION_SIZE, dtype=np.float32)
         self._steps = 0
@@ -259,14 +262,15 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         """
         action = _checked_action(action, self.model.nu)
         data = self.data
-        previous_joint_angles = data.qpos[7:].copy()
-        x_before = data.qpos[0]
+        qpos = self._qpos
+        previous_joint_angles = qpos[7:].copy()
+        x_before = qpos[0]
         time_before = data.time
         self._step_mujoco_simulation(action, self.frame_skip)
         self._steps += 1
         truncated = self._steps >= self.episode_length
         # Python floats from here on: scalar maths on numpy elements costs several times more.
-        x, y, z, *quaternion = data.qpos[:7].tolist()
+        x, y, z, *quaternion = qpos[:7].tolist()
         orientation = roll_pitch_yaw(quaternion)
         observation = self._observation(previous_joint_angles, orientation)
         if self._physics_diverged(time_before) or not math.isfinite(observation.sum()):
@@ -274,7 +278,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
 
         roll, pitch, _ = orientation
         forward_velocity = (x - x_before) / self._control_dt
-        self._energy += float(np.abs(data.actuator_force * data.actuator_velocity).sum()) * self._control_dt
+        self._energy += float(np.abs(self._actuator_force * self._actuator_velocity).sum()) * self._control_dt
         self._x_distance = x - self._start_xy[0]
         fell = z - self.ground_height(x, y) < self.min_torso_height or abs(roll) > self.max_tilt or abs(pitch) > self.max_tilt
         terms = reward_terms(
@@ -286,7 +290,7 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
             y - self._start_xy[1],
             roll,
             pitch,
-            data.qpos[7:],
+            qpos[7:],
             previous_joint_angles,
         )
         self._last_observation = observation
@@ -310,15 +314,15 @@ class QuadrupedEnv(MujocoEnv, EzPickle):
         :param orientation: roll, pitch, yaw of the torso now (rad)
         :return: the scaled float32 observation, laid out as :attr:`observation_structure`
         """
-        data = self.data
+        qpos, qvel = self._qpos, self._qvel
         raw = np.concatenate(
             (
-                data.qpos[:3],
+                qpos[:3],
                 orientation,
-                data.qvel[:6],
-                data.qpos[7:],
-                data.qvel[6:],
-                data.cfrc_ext[self._shin_rows, 3:].ravel(),  # world-frame force part of [torque, force]
+                qvel[:6],
+                qpos[7:],
+                qvel[6:],
+                self._cfrc_ext[self._shin_rows, 3:].ravel(),  # world-frame force part of [torque, force]
                 previous_joint_angles,
             )
         )
