@@ -194,7 +194,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "command": " ".join(["python", "benchmarks/fast_path_quality.py", *(argv if argv is not None else sys.argv[1:])]),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}",
         "torch_threads": args.threads,
-        "budgets": {env_id: {"steps": ENVS[env_id]["steps"], **ENVS[env_id]["model"]} for env_id in args.envs},
+        "budgets": {
+            env_id: {"steps": config["steps"], **config["model"], **config["make"]} for env_id, config in ENVS.items()
+        },
         "runs": runs,
         "trained_now": [],
     }
@@ -206,11 +208,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     continue
                 runs[key] = train_and_score(env_id, path, seed, ENVS[env_id]["steps"], args.eval_episodes)
                 result["trained_now"].append(key)
-                result["summary"] = summarise(runs, args.envs, args.paths)
+                result["summary"] = summarise(
+                    runs, compared(runs, "env", list(ENVS), args.envs), compared(runs, "path", list(PATHS), args.paths)
+                )
                 write_report(result, args.out)
-    result["summary"] = summarise(runs, args.envs, args.paths)
+    result["summary"] = summarise(
+        runs, compared(runs, "env", list(ENVS), args.envs), compared(runs, "path", list(PATHS), args.paths)
+    )
     write_report(result, args.out)
     return result
+
+
+def compared(runs: dict[str, dict[str, Any]], field: str, order: list[str], asked: list[str]) -> list[str]:
+    """
+    :param runs: finished runs
+    :param field: "env" or "path"
+    :param order: all known values of the field, in report order
+    :param asked: the values asked for on this command line
+    :return: the values to report: those asked for and those of earlier runs in the results file
+    """
+    present = set(asked) | {run[field] for run in runs.values()}
+    return [value for value in order if value in present]
 
 
 if __name__ == "__main__":
