@@ -29,7 +29,7 @@ from sb3_cem.batched import (
     fast_optimizer_kwargs,
     stack_losses,
 )
-from sb3_cem.sep_cem import SepCEM, check_cem_arguments
+from sb3_cem.sep_cem import SepCEM, check_cem_arguments, check_integer
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
@@ -80,26 +80,21 @@ def check_cem_rl_arguments(
     :raises ValueError: naming the first argument outside its allowed range
     """
     check_cem_arguments(pop_size, sigma_init, damp, damp_limit)
-    if not 0 <= n_grad <= pop_size:
-        raise ValueError(f"n_grad must be in [0, pop_size={pop_size}], got {n_grad}")
-    if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    if buffer_size < 1:
-        raise ValueError(f"buffer_size must be >= 1, got {buffer_size}")
-    if learning_starts < 0:
+    check_integer("n_grad", n_grad, minimum=0, maximum=pop_size)
+    check_integer("batch_size", batch_size, minimum=1)
+    check_integer("buffer_size", buffer_size, minimum=1)
+    if not learning_starts >= 0:  # a float such as rl-zoo's `!!float 1e4` works in SB3's comparisons
         raise ValueError(f"learning_starts must be >= 0, got {learning_starts}")
     if not 0 < tau <= 1:
         raise ValueError(f"tau must be in (0, 1], got {tau}")
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-    if policy_delay < 1:
-        raise ValueError(f"policy_delay must be >= 1, got {policy_delay}")
+    check_integer("policy_delay", policy_delay, minimum=1)
     if not target_policy_noise >= 0:
         raise ValueError(f"target_policy_noise must be >= 0, got {target_policy_noise}")
     if not target_noise_clip >= 0:
         raise ValueError(f"target_noise_clip must be >= 0, got {target_noise_clip}")
-    if n_eval_episodes < 1:
-        raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
+    check_integer("n_eval_episodes", n_eval_episodes, minimum=1)
     if gradient_budget not in GRADIENT_BUDGETS:
         raise ValueError(f"gradient_budget must be one of {GRADIENT_BUDGETS}, got {gradient_budget!r}")
     if gradient_schedule not in GRADIENT_SCHEDULES:

@@ -7,9 +7,26 @@ It knows nothing about neural networks or environments: ``ask()`` returns candid
 takes their fitness (higher is better) and moves the distribution.
 """
 
+import numbers
 from typing import Any
 
 import numpy as np
+
+
+def check_integer(name: str, value: Any, minimum: int, maximum: int | None = None) -> None:
+    """
+    Check that an argument counting something is an integer (``numpy`` integers too, ``bool`` not) in a range.
+
+    :param name: the argument's name, for the error message
+    :param value: the argument
+    :param minimum: smallest allowed value
+    :param maximum: largest allowed value, or None for no upper bound
+    :raises ValueError: naming the argument, its value and the allowed range
+    """
+    allowed = f"an integer >= {minimum}" if maximum is None else f"an integer in [{minimum}, {maximum}]"
+    is_integer = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not is_integer or value < minimum or (maximum is not None and value > maximum):
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
 def check_cem_arguments(pop_size: int, sigma_init: float, damp: float, damp_limit: float) -> None:
@@ -22,8 +39,7 @@ def check_cem_arguments(pop_size: int, sigma_init: float, damp: float, damp_limi
     :param damp_limit: value the damping decays towards, >= 0
     :raises ValueError: naming the first argument outside its allowed range
     """
-    if pop_size < 2:
-        raise ValueError(f"pop_size must be an integer >= 2, got {pop_size}")
+    check_integer("pop_size", pop_size, minimum=2)
     if not sigma_init > 0:
         raise ValueError(f"sigma_init must be > 0 (it is a variance), got {sigma_init}")
     if not damp >= 0:

@@ -512,7 +512,31 @@ def test_non_finite_fitness_raises_naming_the_generation():
 def test_non_finite_cem_mean_raises_naming_the_generation():
     model = make_model(CEMTD3).learn(GENERATION_STEPS)
     model.cem.mean[0] = np.nan
-    with pytest.raises(FloatingPointError, match="generation 1"):
+    with pytest.raises(FloatingPointError, match="generation 1: a sampled population member"):
+        model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+
+
+def test_cem_mean_made_non_finite_by_tell_raises_naming_the_generation(monkeypatch):
+    model = make_model(CEMTD3).learn(GENERATION_STEPS)
+    tell = model.cem.tell
+
+    def tell_then_break_the_mean(population, fitness):
+        tell(population, fitness)
+        model.cem.mean[-1] = np.inf
+
+    monkeypatch.setattr(model.cem, "tell", tell_then_break_the_mean)
+    with pytest.raises(FloatingPointError, match="generation 1: the CEM mean"):
+        model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_gradient_steps_on_a_non_finite_critic_raise_naming_the_generation(algo):
+    model = make_model(algo).learn(GENERATION_STEPS)
+    assert model.num_timesteps > model.learning_starts  # the next generation does gradient steps
+    with th.no_grad():
+        for parameter in model.critic.parameters():
+            parameter.fill_(np.nan)
+    with pytest.raises(FloatingPointError, match="generation 1: a population member after gradient steps"):
         model.learn(GENERATION_STEPS, reset_num_timesteps=False)
 
 
@@ -522,19 +546,25 @@ def test_non_finite_cem_mean_raises_naming_the_generation():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"pop_size": 1}, "pop_size"),
-        ({"n_grad": -1}, "n_grad"),
-        ({"pop_size": 4, "n_grad": 5}, "n_grad"),
+        ({"pop_size": 1}, r"pop_size must be an integer >= 2, got 1"),
+        ({"pop_size": 4.0}, r"pop_size must be an integer >= 2, got 4.0"),
+        ({"n_grad": -1}, r"n_grad must be an integer in \[0, 10\], got -1"),
+        ({"pop_size": 4, "n_grad": 5}, r"n_grad must be an integer in \[0, 4\], got 5"),
+        ({"n_grad": 1.5}, r"n_grad must be an integer in \[0, 10\], got 1.5"),
+        ({"n_grad": True}, r"n_grad must be an integer in \[0, 10\], got True"),
         ({"sigma_init": 0.0}, "sigma_init"),
         ({"damp": -1e-3}, "damp"),
         ({"damp_limit": -1e-5}, "damp_limit"),
-        ({"batch_size": 0}, "batch_size"),
+        ({"batch_size": 0}, r"batch_size must be an integer >= 1, got 0"),
+        ({"batch_size": 64.5}, r"batch_size must be an integer >= 1, got 64.5"),
+        ({"buffer_size": 1e6}, r"buffer_size must be an integer >= 1, got 1000000.0"),
         ({"tau": 0.0}, "tau"),
         ({"tau": 2.0}, "tau"),
         ({"gamma": 1.5}, "gamma"),
         ({"gamma": -0.1}, "gamma"),
-        ({"policy_delay": 0}, "policy_delay"),
-        ({"n_eval_episodes": 0}, "n_eval_episodes"),
+        ({"policy_delay": 0}, r"policy_delay must be an integer >= 1, got 0"),
+        ({"n_eval_episodes": 0}, r"n_eval_episodes must be an integer >= 1, got 0"),
+        ({"n_eval_episodes": 2.0}, r"n_eval_episodes must be an integer >= 1, got 2.0"),
         ({"gradient_budget": "both"}, "gradient_budget"),
         ({"learning_starts": -1}, "learning_starts"),
     ],
@@ -544,7 +574,18 @@ def test_invalid_arguments_raise_value_error_naming_them(kwargs, message):
         CEMTD3("MlpPolicy", "Pendulum-v1", **kwargs)
 
 
-@pytest.mark.parametrize("kwargs", [{"tau": 1.0}, {"gamma": 0.0}, {"gamma": 1.0}, {"n_grad": 0}, {"pop_size": 2, "n_grad": 2}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"tau": 1.0},
+        {"gamma": 0.0},
+        {"gamma": 1.0},
+        {"n_grad": 0},
+        {"pop_size": 2, "n_grad": 2},
+        {"pop_size": np.int64(4), "n_grad": np.int64(2)},
+        {"learning_starts": 1e3},
+    ],
+)
 def test_boundary_arguments_are_accepted(kwargs):
     CEMTD3("MlpPolicy", "Pendulum-v1", **kwargs)
 
