@@ -14,7 +14,8 @@ Reported per algorithm: env steps/s, gradient updates/s (critic and actor optimi
 inside the updates (FLOPs per update counted by ``torch.utils.flop_counter`` on SB3's own TD3 update, the same
 arithmetic CEM-RL's sequential schedule does per update; the batched schedule's updates are counted on the model
 itself, as they skip the critic's weight gradients in the actor phase), against the machine's fp32 matmul peak
-measured here (bf16 variants also against the bf16 peak), and memory.
+measured here (bf16 variants also against the bf16 peak), the memory each model holds (networks, optimizer
+states, replay buffer, CEM state) and the peak RSS of the whole run.
 
     python benchmarks/throughput.py                     # writes benchmarks/results/throughput.{txt,json}
     python benchmarks/throughput.py --smoke --out /tmp/x   # seconds, tiny networks, for the tests
@@ -32,9 +33,12 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.vec_env import VecEnv
 from torch.optim.optimizer import register_optimizer_step_post_hook
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -65,13 +69,44 @@ def baseline(name: str) -> str:
     return "td3" if name.startswith("cem_td3") or name == "td3" else "ddpg"
 
 
-def rss_mib() -> float:
-    """:return: this process's resident memory now (MiB)"""
-    with open("/proc/self/status") as status:
-        for line in status:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
+def held_memory_mib(model: BaseAlgorithm) -> float:
+    """
+    Memory the model holds in arrays and tensors: networks, optimizer states, replay buffer, CEM state, scratch
+    buffers of the batched schedule (the environment excluded). Counted from the objects' sizes, not from the
+    process's RSS, which the allocator makes noisy (it even shrinks when freed pages are returned).
+
+    :param model: a trained model
+    :return: bytes allocated, in MiB (allocated, not necessarily touched: numpy commits pages lazily)
+    """
+    seen: set[int] = set()
+    storages: set[int] = set()
+    total = 0
+
+    def visit(value: Any) -> None:
+        nonlocal total
+        if id(value) in seen or isinstance(value, VecEnv | gym.Env | Logger | str | bytes | int | float):
+            return
+        seen.add(id(value))
+        if isinstance(value, np.ndarray):
+            total += value.nbytes if value.base is None else 0
+        elif isinstance(value, th.Tensor):
+            storage = value.untyped_storage()
+            if storage.data_ptr() not in storages:
+                storages.add(storage.data_ptr())
+                total += storage.nbytes()
+        elif isinstance(value, th.optim.Optimizer):
+            visit(value.state)
+        elif isinstance(value, dict):
+            for item in value.values():
+                visit(item)
+        elif isinstance(value, list | tuple | set):
+            for item in value:
+                visit(item)
+        elif hasattr(value, "__dict__") and not isinstance(value, type):
+            visit(vars(value))
+
+    visit({key: value for key, value in vars(model).items() if key not in ("env", "_vec_normalize_env")})
+    return total / 2**20
 
 
 def matmul_peak_gflops(
@@ -318,11 +353,10 @@ def main(argv: list[str] | None = None) -> dict:
     for variant in args.variants:
         for algorithm in ("cem_td3", "cem_ddpg"):
             columns[column(algorithm, variant)] = (algorithm, variant)
-    models, meters, memory = {}, {}, {}
+    models, meters = {}, {}
     active: list[UpdateMeter] = []
     hook = register_optimizer_step_post_hook(lambda optimizer, *_: active[0].count(optimizer))
     for name, (algorithm, variant) in columns.items():
-        before = rss_mib()
         models[name] = make_model(algorithm, args, variant or "sequential")
         meters[name] = UpdateMeter(models[name], "_improve_by_gradient" if name.startswith("cem_") else "train")
         active[:] = [meters[name]]
@@ -330,7 +364,6 @@ def main(argv: list[str] | None = None) -> dict:
         models[name].learn(args.learning_starts)
         if name.startswith("cem_"):
             models[name].learn(1, reset_num_timesteps=False)
-        memory[name] = rss_mib() - before
 
     rounds: dict[str, list[dict[str, float]]] = {name: [] for name in columns}
     for _ in range(args.rounds):
@@ -356,7 +389,7 @@ def main(argv: list[str] | None = None) -> dict:
         "flops_per_update": {f"{n}_critics": {"critic": c, "actor": a} for n, (c, a) in flops.items()},
         "flops_per_update_by_column": {name: {"critic": c, "actor": a} for name, (c, a) in model_flops.items()},
         "algorithms": summary,
-        "memory_growth_mib": memory,
+        "held_memory_mib": {name: held_memory_mib(model) for name, model in models.items()},
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "ratios": {
             f"{name}/{baseline(name)}": summary[name]["env_steps_per_s"] / summary[baseline(name)]["env_steps_per_s"]
@@ -380,14 +413,14 @@ def write_report(result: dict, out: Path) -> None:
         f"matmul peak (256x400x300): fp32 {result['matmul_peak_gflops_fp32_256x400x300']:.1f} GFLOP/s,"
         f" bf16 {result['matmul_peak_gflops_bf16_256x400x300']:.1f} GFLOP/s",
         f"{'algorithm':<21} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
-        f" {'of fp32 peak':>12} {'of bf16 peak':>12} {'memory MiB':>11}",
+        f" {'of fp32 peak':>12} {'of bf16 peak':>12} {'held MiB':>9}",
     ]
     for name, s in result["algorithms"].items():
         bf16 = f"{s['fraction_of_bf16_matmul_peak']:12.0%}" if "fraction_of_bf16_matmul_peak" in s else f"{'':>12}"
         lines.append(
             f"{name:<21} {s['env_steps_per_s']:12.1f} {s['updates_per_s']:10.1f} {s['updates_per_env_step']:9.2f}"
             f" {s['update_time_fraction']:10.0%} {s['update_gflops']:8.1f} {s['fraction_of_matmul_peak']:12.0%}"
-            f" {bf16} {result['memory_growth_mib'][name]:11.0f}"
+            f" {bf16} {result['held_memory_mib'][name]:9.0f}"
         )
     lines += [f"{ratio} env steps/s: {value:.2f}" for ratio, value in result["ratios"].items()]
     lines.append(f"peak RSS of the whole run: {result['peak_rss_mib']:.0f} MiB")

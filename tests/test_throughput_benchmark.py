@@ -5,9 +5,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from stable_baselines3 import TD3
+
+from sb3_cem import CEMTD3
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import throughput  # noqa: E402
 
 
 def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
@@ -47,6 +54,24 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert by_column["cem_td3_batched"]["actor"] < by_column["cem_td3"]["actor"]
     assert by_column["cem_td3_batched"]["critic"] == by_column["cem_td3"]["critic"]
     assert "cem_td3/td3 env steps/s" in (tmp_path / "throughput.txt").read_text()
+    assert all(report["held_memory_mib"][name] > 0 for name in algorithms)
+
+
+@pytest.mark.parametrize("algo", [TD3, CEMTD3])
+def test_held_memory_counts_the_replay_buffer_once_and_the_networks(algo):
+    def held(buffer_size: int) -> float:
+        model = algo("MlpPolicy", "Pendulum-v1", buffer_size=buffer_size, policy_kwargs=dict(net_arch=[32, 32]))
+        return throughput.held_memory_mib(model), model
+
+    small, model = held(1000)
+    large, _ = held(101_000)
+    buffer = sum(array.nbytes for array in vars(model.replay_buffer).values() if isinstance(array, np.ndarray))
+    per_transition = buffer / 1000
+    assert (large - small) * 2**20 == pytest.approx(100_000 * per_transition)
+    parameters = sum(p.numel() * p.element_size() for p in model.policy.parameters())
+    # Networks (actor, critic and their targets) and the replay buffer, at least; never counted twice.
+    assert small * 2**20 >= buffer + parameters
+    assert small * 2**20 < 2 * (buffer + parameters) + 10 * parameters
 
 
 @pytest.mark.parametrize("argument, message", [(["--rounds", "0"], "--rounds=0"), (["--variants", "fast"], "--variants=fast")])
