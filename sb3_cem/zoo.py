@@ -198,15 +198,21 @@ def check_conf_file(conf_file: str, env_id: str) -> None:
 def check_model_file(path: str | Path) -> None:
     """
     :param path: a saved model
-    :raises UsageError: when it is missing or not a zip archive
+    :raises UsageError: when it is missing, not a zip archive, truncated, or a member fails its CRC check
     """
     import zipfile
+
+    from sb3_cem.atomic_save import check_zip_archive
 
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"model file {path} not found")
     if not zipfile.is_zipfile(path):
         raise UsageError(f"model file {path} is not a saved model (not a zip archive)")
+    try:
+        check_zip_archive(path)
+    except ValueError as error:
+        raise UsageError(str(error)) from error
 
 
 def run_stats_folder(run_dir: Path) -> Path | None:

@@ -168,7 +168,13 @@ def broken_models(work_dir) -> dict[str, Path]:
     junk_zip = work_dir / "junk.zip"
     with zipfile.ZipFile(junk_zip, "w") as archive:
         archive.writestr("data", "{not json")
-    return {"not_zip": not_zip, "junk_zip": junk_zip}
+    crc_zip = work_dir / "crc.zip"
+    with zipfile.ZipFile(crc_zip, "w") as archive:
+        archive.writestr("data", "{}" * 500)  # stored uncompressed: flipping a byte breaks only the CRC
+    content = bytearray(crc_zip.read_bytes())
+    content[content.index(b"{}{}") + 10] ^= 0xFF
+    crc_zip.write_bytes(bytes(content))
+    return {"not_zip": not_zip, "junk_zip": junk_zip, "crc_zip": crc_zip}
 
 
 BAD_INPUT = {
@@ -178,6 +184,11 @@ BAD_INPUT = {
     "missing model": (["evaluate", "--algo", "td3", "--model", "missing.zip"], "missing.zip not found"),
     "model that is not a zip": (["evaluate", "--algo", "td3", "--model", "{not_zip}"], "not a saved model"),
     "corrupt model": (["evaluate", "--algo", "td3", "--model", "{junk_zip}"], "cannot load"),
+    "model failing its CRC check": (["evaluate", "--algo", "td3", "--model", "{crc_zip}"], "fails its CRC check"),
+    "train from a model failing its CRC check": (
+        ["train", "--algo", "td3", "--env", "Pendulum-v1", "-i", "{crc_zip}"],
+        "member 'data' fails its CRC check",
+    ),
     "observation space mismatch": (["evaluate", "--algo", "td3", "--model", "{run}", "-n", "1"], "does not match"),
     "evaluate without --algo": (["evaluate", "--model", "{run}"], "the following arguments are required: --algo"),
     "non-integer search option": (
