@@ -373,7 +373,13 @@ def common_parser(command: str, description: str) -> argparse.ArgumentParser:
     parser.add_argument("--stochastic", action="store_true", help="act with the policy's exploration (default: deterministic)")
     parser.add_argument("--env-kwargs", type=str, nargs="+", action=StoreDict, help="env constructor keywords, e.g. k:v")
     parser.add_argument("--gym-packages", nargs="+", default=[], help="extra modules that register Gymnasium envs")
-    parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (-1: torch's default)")
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (-1: torch's default); 1 by default since one-observation forwards gain nothing from more,"
+        " and on a busy 2-core machine two threads made a 20-episode evaluation 9x slower (104 s against 11.5 s)",
+    )
     parser.add_argument("--device", default="auto", help="torch device")
     return parser
 
