@@ -10,37 +10,18 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.td3.policies import TD3Policy
-
-from sb3_cem import CEMDDPG, CEMTD3
-
-ALGOS = [CEMTD3, CEMDDPG]
-EPISODE_STEPS = 20
-POP_SIZE = 4
-GENERATION_STEPS = POP_SIZE * EPISODE_STEPS
-TINY = dict(
-    pop_size=POP_SIZE,
-    n_grad=2,
-    learning_starts=40,
-    batch_size=16,
-    buffer_size=10_000,
-    policy_kwargs=dict(net_arch=[16, 16]),
+from tiny_cem import (
+    ALGOS,
+    EPISODE_STEPS,
+    GENERATION_STEPS,
+    POP_SIZE,
+    TINY,
+    make_model,
+    one_torch_thread,  # noqa: F401  (autouse fixture)
+    short_pendulum,
 )
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
-def short_pendulum() -> gym.Env:
-    return gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS)
-
-
-def make_model(algo, seed=0, env=None, **kwargs):
-    return algo("MlpPolicy", env if env is not None else short_pendulum(), seed=seed, **{**TINY, **kwargs})
+from sb3_cem import CEMDDPG, CEMTD3
 
 
 def assert_same_state_dict(first: dict, second: dict) -> None:

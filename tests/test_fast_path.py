@@ -5,35 +5,18 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from tiny_cem import (
+    ALGOS,
+    EPISODE_STEPS,
+    GENERATION_STEPS,
+    TINY,
+    make_model,
+    one_torch_thread,  # noqa: F401  (autouse fixture)
+    )
 from torch import nn
 
-from sb3_cem import CEMDDPG, CEMTD3
+from sb3_cem import CEMTD3
 from sb3_cem.batched import MlpLayout, sample_minibatches
-
-ALGOS = [CEMTD3, CEMDDPG]
-EPISODE_STEPS = 20
-POP_SIZE = 4
-GENERATION_STEPS = POP_SIZE * EPISODE_STEPS
-TINY = dict(
-    pop_size=POP_SIZE,
-    n_grad=2,
-    learning_starts=40,
-    batch_size=16,
-    buffer_size=10_000,
-    policy_kwargs=dict(net_arch=[16, 16]),
-)
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
-def make_model(algo, **kwargs):
-    return algo("MlpPolicy", gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS), seed=0, **{**TINY, **kwargs})
 
 
 def assert_close_state_dicts(first: dict, second: dict, keys: list[str], atol: float) -> None:

@@ -1,0 +1,45 @@
+"""Tiny CEM-RL models on Pendulum-v1 cut to 20-step episodes, shared by the algorithm tests."""
+
+import gymnasium as gym
+import pytest
+import torch as th
+
+from sb3_cem import CEMDDPG, CEMTD3
+
+ALGOS = [CEMTD3, CEMDDPG]
+EPISODE_STEPS = 20
+POP_SIZE = 4
+GENERATION_STEPS = POP_SIZE * EPISODE_STEPS
+TINY = dict(
+    pop_size=POP_SIZE,
+    n_grad=2,
+    learning_starts=40,
+    batch_size=16,
+    buffer_size=10_000,
+    policy_kwargs=dict(net_arch=[16, 16]),
+)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny networks run fastest, and steadiest on a busy 2-core machine, on one torch thread."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def short_pendulum() -> gym.Env:
+    """:return: Pendulum-v1 with ``EPISODE_STEPS``-step episodes"""
+    return gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS)
+
+
+def make_model(algo, seed=0, env=None, **kwargs):
+    """
+    :param algo: CEMTD3 or CEMDDPG
+    :param seed: the model's seed
+    :param env: the env (default: :func:`short_pendulum`)
+    :param kwargs: constructor arguments replacing those of ``TINY``
+    :return: the model
+    """
+    return algo("MlpPolicy", env if env is not None else short_pendulum(), seed=seed, **{**TINY, **kwargs})
