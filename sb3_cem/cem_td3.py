@@ -2,8 +2,6 @@ import copy
 import io
 import pathlib
 import random
-import sys
-import time
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
@@ -15,7 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name, polyak_update, safe_mean
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.td3.policies import Actor, CnnPolicy, MlpPolicy, MultiInputPolicy, TD3Policy
 from torch.nn import functional as F
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
@@ -446,7 +444,7 @@ class CEMTD3(OffPolicyAlgorithm):
         self._update_best_individual(population, fitness)
         self._record_generation(fitness, gradient_stats)
         if self.cem.generation % log_interval == 0:
-            self._dump_generation_logs()
+            self.dump_logs()  # SB3's: time and episode statistics, then everything recorded
         return True
 
     @staticmethod
@@ -805,22 +803,6 @@ class CEMTD3(OffPolicyAlgorithm):
         if gradient_stats.get("actor_losses"):
             self.logger.record("train/actor_loss", float(np.mean(gradient_stats["actor_losses"])))
         self.logger.record("train/learning_rate", self.lr_schedule(self._current_progress_remaining))
-
-    def _dump_generation_logs(self) -> None:
-        """
-        Record time and episode statistics, then write everything recorded (once per generation).
-        """
-        assert self.ep_info_buffer is not None
-        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
-        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
-        if len(self.ep_info_buffer) > 0 and len(self.ep_info_buffer[0]) > 0:
-            self.logger.record("rollout/ep_rew_mean", safe_mean([ep_info["r"] for ep_info in self.ep_info_buffer]))
-            self.logger.record("rollout/ep_len_mean", safe_mean([ep_info["l"] for ep_info in self.ep_info_buffer]))
-        self.logger.record("time/episodes", self._episode_num, exclude="tensorboard")
-        self.logger.record("time/fps", fps)
-        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
-        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
-        self.logger.dump(step=self.num_timesteps)
 
     # ------------------------------------------------------------------ SB3 API
 
