@@ -162,7 +162,19 @@ def tables_markdown(summary: dict[str, Any], results: dict[str, list[dict[str, A
     :param results: finished runs per algorithm
     :return: the Markdown tables
     """
-    lines = [f"Command: `{summary['command']}`", ""]
+    lines = [
+        f"Command: `{summary['command']}`",
+        "",
+        "### Budget (CEM-RL ends its last generation, so its runs can pass the budget by up to one generation)",
+        "",
+        "| algorithm | runs | trained env steps | training hours per run |",
+        "|---|---|---|---|",
+    ]
+    for algo, s in summary["algorithms"].items():
+        steps = s["timesteps"]
+        span = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,} .. {steps[-1]:,}"
+        lines.append(f"| {display_name(algo)} | {s['runs']} | {span} | {s['wall_hours_per_run']:.2f} |")
+    lines.append("")
     for title, env_id in (("Flat terrain (training domain)", FLAT), ("Rough terrain (unseen)", ROUGH)):
         lines += [
             f"### {title}: reward over rollouts",

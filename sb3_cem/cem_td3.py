@@ -103,6 +103,21 @@ def check_cem_rl_arguments(
         raise ValueError(f"update_dtype={update_dtype!r} needs gradient_schedule='batched', got {gradient_schedule!r}")
 
 
+def gradient_elite_count(fitness: np.ndarray, parents: int, n_grad: int) -> int:
+    """
+    How many of the gradient-improved individuals (the first ``n_grad`` of the population) are among the
+    ``parents`` elites that ``SepCEM.tell`` keeps (the same stable order). When none is, the generation's
+    gradient steps did not move the CEM mean at all.
+
+    :param fitness: the generation's fitness values, in population order
+    :param parents: number of elites
+    :param n_grad: number of gradient-improved individuals
+    :return: the count, in [0, min(parents, n_grad)]
+    """
+    elites = np.argsort(-fitness, kind="stable")[:parents]
+    return int(np.sum(elites < n_grad))
+
+
 class CEMTD3(OffPolicyAlgorithm):
     """
     CEM-TD3: the cross-entropy method combined with TD3 (CEM-RL).
@@ -790,6 +805,8 @@ class CEMTD3(OffPolicyAlgorithm):
         self.logger.record("cem/fitness_mean", float(np.mean(fitness)))
         self.logger.record("cem/fitness_worst", float(np.min(fitness)))
         self.logger.record("cem/fitness_elite_mean", float(np.mean(elite_fitness)))
+        if gradient_stats:
+            self.logger.record("cem/gradient_elites", gradient_elite_count(fitness, self.cem.parents, self.n_grad))
         self.logger.record("cem/best_individual_fitness", self.best_fitness)
         self.logger.record("cem/std_mean", float(np.mean(std)))
         self.logger.record("cem/std_min", float(np.min(std)))

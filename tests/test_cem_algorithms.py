@@ -22,6 +22,7 @@ from tiny_cem import (
 )
 
 from sb3_cem import CEMDDPG, CEMTD3
+from sb3_cem.cem_td3 import gradient_elite_count
 
 
 def assert_same_state_dict(first: dict, second: dict) -> None:
@@ -333,6 +334,9 @@ def test_tensorboard_folder_and_per_generation_scalars(algo, folder, tmp_path):
     assert {"train/critic_loss", "train/actor_loss"} <= tags
     steps = [event.step for event in events.Scalars("cem/fitness_best")]
     assert steps == [GENERATION_STEPS, 2 * GENERATION_STEPS, 3 * GENERATION_STEPS]
+    # Gradient generations (past learning_starts) only: how many improved individuals became elites.
+    gradient_elites = [event.value for event in events.Scalars("cem/gradient_elites")]
+    assert len(gradient_elites) == 2 and all(0 <= n <= TINY["n_grad"] for n in gradient_elites)
     best = [event.value for event in events.Scalars("cem/fitness_best")]
     worst = [event.value for event in events.Scalars("cem/fitness_worst")]
     assert all(b >= w for b, w in zip(best, worst, strict=True))
@@ -519,6 +523,14 @@ def test_gradient_steps_on_a_non_finite_critic_raise_naming_the_generation(algo)
             parameter.fill_(np.nan)
     with pytest.raises(FloatingPointError, match="generation 1: a population member after gradient steps"):
         model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize(
+    "fitness, expected",
+    [([5.0, 1.0, 9.0, 3.0], 1), ([9.0, 8.0, 1.0, 2.0], 2), ([1.0, 2.0, 8.0, 9.0], 0), ([4.0, 4.0, 4.0, 4.0], 2)],
+)
+def test_gradient_elite_count_matches_the_elites_tell_keeps(fitness, expected):
+    assert gradient_elite_count(np.array(fitness), parents=2, n_grad=2) == expected
 
 
 # ---------------------------------------------------------------- bad input

@@ -36,6 +36,9 @@ def test_smoke_writes_tables_next_to_the_papers_numbers(smoke_output):
     for name in ("DDPG", "TD3", "CEM-DDPG", "CEM-TD3"):
         assert f"| {name} | ours | 2 x 2 |" in tables
     assert "stratified-bootstrap" in tables and "cost of transport" in tables
+    summary = json.loads((out / "summary.json").read_text())
+    steps = summary["algorithms"]["td3"]["timesteps"]
+    assert len(steps) == 1 and f"| TD3 | 2 | {steps[0]:,} |" in tables  # the budget each algorithm trained for
     assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
