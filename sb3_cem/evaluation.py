@@ -377,8 +377,8 @@ def common_parser(command: str, description: str) -> argparse.ArgumentParser:
         "--num-threads",
         type=int,
         default=1,
-        help="torch threads (-1: torch's default); 1 by default since one-observation forwards gain nothing from more,"
-        " and on a busy 2-core machine two threads made a 20-episode evaluation 9x slower (104 s against 11.5 s)",
+        help="torch threads (-1: torch's default); 1 by default: one-observation forwards gain nothing from more,"
+        " and extra threads contend with anything else running",
     )
     parser.add_argument("--device", default="auto", help="torch device")
     return parser
