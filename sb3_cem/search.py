@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import optuna
 import yaml
 from optuna.storages import RetryHeartbeatStaleTrialCallback
+from optuna.storages._heartbeat import BaseHeartbeat
 from optuna.trial import TrialState
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
@@ -131,6 +132,21 @@ def make_storage(url: str, settings: SearchSettings) -> optuna.storages.BaseStor
         raise UsageError(f"cannot open optuna storage {shown!r}: {reason}") from err
 
 
+def record_first_heartbeat(trial: optuna.Trial) -> None:
+    """
+    Record the trial's first heartbeat now, in this thread, when the storage has heartbeats.
+
+    Optuna's heartbeat thread records it only when it is first scheduled, and a RUNNING trial without
+    any heartbeat is never judged stale (``RDBStorage._get_stale_trial_ids`` skips it): a worker killed
+    before that thread ran would leave its trial RUNNING forever, and the other workers waiting on it.
+
+    :param trial: the trial about to run
+    """
+    storage = trial.storage
+    if isinstance(storage, BaseHeartbeat) and storage.get_heartbeat_interval() is not None:
+        storage.record_heartbeat(trial._trial_id)
+
+
 def checked_objective_value(trial: optuna.Trial, objective: Callable[[optuna.Trial], float]) -> float:
     """
     Run ``objective`` so that optuna records every broken trial as FAIL, with the reason in the
@@ -143,6 +159,7 @@ def checked_objective_value(trial: optuna.Trial, objective: Callable[[optuna.Tri
     :return: the objective's value
     :raises NonFiniteObjectiveError: when the value is inf or NaN
     """
+    record_first_heartbeat(trial)
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
     try:
         value = objective(trial)

@@ -12,7 +12,7 @@ from tiny_cem import (
     TINY,
     make_model,
     one_torch_thread,  # noqa: F401  (autouse fixture)
-    )
+)
 from torch import nn
 
 from sb3_cem import CEMTD3

@@ -95,6 +95,25 @@ def test_max_total_trials_replaces_failed_trials(tmp_path):
     assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 2
 
 
+def test_a_trial_has_a_heartbeat_before_its_objective_runs(tmp_path, monkeypatch):
+    # Optuna's heartbeat thread may not have run yet when a worker is killed; a RUNNING trial without a
+    # heartbeat is never judged stale. Switch the thread off: only our own first record can be there.
+    monkeypatch.setattr(optuna.storages._heartbeat.HeartbeatThread, "start", lambda self: None)
+    monkeypatch.setattr(optuna.storages._heartbeat.HeartbeatThread, "join", lambda self: None)
+    study = sqlite_study(tmp_path)
+    engine = sqlalchemy.create_engine(f"sqlite:///{tmp_path / 'optuna.db'}")
+    heartbeats_seen = []
+
+    def objective(trial):
+        with engine.connect() as connection:
+            query = sqlalchemy.text("SELECT COUNT(*) FROM trial_heartbeats WHERE trial_id = :id")
+            heartbeats_seen.append(connection.execute(query, {"id": trial._trial_id}).scalar())
+        return 1.0
+
+    run_study(study, lambda t: checked_objective_value(t, objective), n_trials=2)
+    assert heartbeats_seen == [1, 1]
+
+
 def test_default_storage_is_an_sqlite_file_under_the_log_folder(tmp_path):
     url = default_storage_url(str(tmp_path / "logs"))
     assert url == f"sqlite:///{tmp_path / 'logs' / 'optuna.db'}"
@@ -196,7 +215,9 @@ def check_killed_worker_study(tmp_path: Path, storage: str | None, read_url: str
     assert killed.state == TrialState.FAIL, "the killed worker's trial must be failed by the heartbeat"
     retries = [t for t in study.trials if t.system_attrs.get("failed_trial") == killed_number]
     assert [t.state for t in retries] == [TrialState.COMPLETE]
-    assert retries[0].params == killed.params
+    # killed while its hyperparameters were being sampled, the trial holds only those drawn so far:
+    # the retry keeps them (RetryHeartbeatStaleTrialCallback) and samples the rest
+    assert killed.params.items() <= retries[0].params.items()
     assert retries[0].user_attrs["worker"].endswith(f":{survivor.pid}")
     assert len(study.get_trials(states=(TrialState.COMPLETE,))) == total
     assert not study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING))
