@@ -160,6 +160,36 @@ def curve_point(model: BaseAlgorithm, spec: RunSpec) -> dict[str, float]:
     return {"timesteps": model.num_timesteps, "mean_return": float(np.mean([r.reward for r in records]))}
 
 
+def grow_replay_buffer(model: BaseAlgorithm, buffer_size: int) -> None:
+    """
+    Give a resumed model a larger replay buffer holding the same transitions, oldest first.
+
+    A run continued to a larger budget loads its checkpoint's buffer, sized for the old budget; without this
+    it would start overwriting its oldest transitions (SB3's buffer is a ring) where a run trained at the new
+    budget from the start keeps them all.
+
+    :param model: the resumed model, its ``replay_buffer`` loaded
+    :param buffer_size: the new size; nothing changes when the buffer is already at least this large
+    """
+    old = model.replay_buffer
+    if old.buffer_size >= buffer_size:
+        return
+    if old.optimize_memory_usage:
+        raise ValueError("grow_replay_buffer: buffers with optimize_memory_usage=True are not supported")
+    new = type(old)(
+        buffer_size, old.observation_space, old.action_space, device=old.device, n_envs=old.n_envs,
+        handle_timeout_termination=old.handle_timeout_termination,
+    )  # fmt: skip
+    stored = old.buffer_size if old.full else old.pos
+    # a full ring's oldest transition sits at pos
+    order = (np.arange(stored) + old.pos) % old.buffer_size if old.full else np.arange(stored)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        getattr(new, name)[:stored] = getattr(old, name)[order]
+    new.pos, new.full = stored, False
+    model.replay_buffer = new
+    model.buffer_size = buffer_size
+
+
 def train_run(spec: RunSpec, run_dir: Path, torch_threads: int = 1, bar_position: int = 0) -> Path:
     """
     Train one run to ``spec.timesteps``, resuming from its latest checkpoint; skip it when finished.
@@ -184,6 +214,8 @@ def train_run(spec: RunSpec, run_dir: Path, torch_threads: int = 1, bar_position
         checkpoint = run_dir / state["checkpoint"]
         model = type(model).load(checkpoint / "model.zip", env=model.get_env(), device="cpu")
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        if "buffer_size" in spec.hyperparams:
+            grow_replay_buffer(model, spec.hyperparams["buffer_size"])
     with tqdm(total=spec.timesteps, initial=model.num_timesteps, desc=spec.name, position=bar_position, leave=True) as bar:
         callback = ProgressCallback(bar)
         while model.num_timesteps < spec.timesteps:

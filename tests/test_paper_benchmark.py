@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,3 +108,28 @@ def test_bad_arguments_exit_with_status_2():
     assert result.returncode == 2 and "--jobs=64" in result.stderr
     result = run_paper("--algos", "sac")
     assert result.returncode == 2 and "unknown ['sac']" in result.stderr
+
+
+@pytest.mark.parametrize("added", [7, 13])  # the ring not yet full; full and wrapped round
+def test_growing_the_replay_buffer_keeps_every_transition_oldest_first(added):
+    from stable_baselines3 import TD3
+
+    model = TD3("MlpPolicy", "Pendulum-v1", buffer_size=10, policy_kwargs={"net_arch": [8]}, device="cpu")
+    buffer = model.replay_buffer
+    for i in range(added):
+        obs = np.full((1, 3), i, dtype=np.float32)
+        buffer.add(obs, obs + 0.5, np.full((1, 1), i, dtype=np.float32), np.array([i]), np.array([i % 2]), [{}])
+    kept = list(range(max(0, added - 10), added))  # what the ring of 10 still holds
+
+    runs.grow_replay_buffer(model, 50)
+    grown = model.replay_buffer
+    assert model.buffer_size == grown.buffer_size == 50 and grown.pos == len(kept) and not grown.full
+    assert grown.observations[: len(kept), 0, 0].tolist() == kept
+    assert grown.next_observations[: len(kept), 0, 0].tolist() == [k + 0.5 for k in kept]
+    assert grown.actions[: len(kept), 0, 0].tolist() == kept and grown.rewards[: len(kept), 0].tolist() == kept
+    assert grown.dones[: len(kept), 0].tolist() == [k % 2 for k in kept]
+    # the next transition goes after them, where a ring of 10 would have overwritten the oldest
+    grown.add(np.full((1, 3), 99, dtype=np.float32), np.zeros((1, 3)), np.zeros((1, 1)), np.array([0]), np.array([0]), [{}])
+    assert grown.observations[: len(kept) + 1, 0, 0].tolist() == [*kept, 99]
+    runs.grow_replay_buffer(model, 20)  # never shrinks
+    assert model.replay_buffer is grown
