@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import optuna
 import yaml
 from optuna.storages import RetryHeartbeatStaleTrialCallback
-from optuna.storages._heartbeat import BaseHeartbeat
+from optuna.storages._heartbeat import is_heartbeat_enabled
 from optuna.trial import TrialState
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
@@ -142,9 +142,8 @@ def record_first_heartbeat(trial: optuna.Trial) -> None:
 
     :param trial: the trial about to run
     """
-    storage = trial.storage
-    if isinstance(storage, BaseHeartbeat) and storage.get_heartbeat_interval() is not None:
-        storage.record_heartbeat(trial._trial_id)
+    if is_heartbeat_enabled(trial.storage):
+        trial.storage.record_heartbeat(trial._trial_id)
 
 
 def checked_objective_value(trial: optuna.Trial, objective: Callable[[optuna.Trial], float]) -> float:
