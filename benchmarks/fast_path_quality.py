@@ -15,6 +15,10 @@ is not trained again, so an interrupted invocation continues where it stopped.
 
     python benchmarks/fast_path_quality.py                       # writes benchmarks/results/fast_path_quality.*
     python benchmarks/fast_path_quality.py --smoke --out /tmp/q  # seconds, for the tests
+    python benchmarks/fast_path_quality.py --net-arch 400 300 --out benchmarks/results/fast_path_quality_400_300
+
+A results file holds runs of one set of budgets: resuming it with other budgets (``--net-arch``, ``--smoke``)
+is refused, exit status 2.
 """
 
 import argparse
@@ -43,8 +47,8 @@ PATHS = {
 }
 REFERENCE_PATH = "sequential_fp32"
 # Per env: CEMTD3 settings and the step budget, small enough for a 2-core machine (minutes per run).
-# Pendulum: the learning test's settings (tests/test_cem_learning.py). Quadruped: 400-300 would take hours
-# sequentially here; 64-64 networks and 200-step episodes keep the comparison of paths meaningful.
+# Pendulum: the learning test's settings (tests/test_cem_learning.py). Quadruped: 200-step episodes. 64-64
+# networks by default (a few minutes per run); --net-arch 400 300 compares at the benchmarks' networks.
 ENVS: dict[str, dict[str, Any]] = {
     "Pendulum-v1": {
         "make": {},
@@ -167,12 +171,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of every env and path")
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes scoring the final mean actor")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--net-arch", type=int, nargs="+", help="hidden layers of actor and critic for every env (default: 64 64)"
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny budgets for the test suite")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results", help="folder for the results")
     args = parser.parse_args(argv)
     for name in ("eval_episodes", "threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
+    if args.net_arch is not None and min(args.net_arch) < 1:
+        parser.error(f"--net-arch={' '.join(map(str, args.net_arch))} must be positive layer widths")
     return args
 
 
@@ -186,17 +195,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             config["model"] = {**config["model"], "learning_starts": 100, "policy_kwargs": dict(net_arch=[16, 16])}
             config["steps"] = 360
         args.seeds, args.eval_episodes = args.seeds[:1], 2
+    if args.net_arch is not None:
+        for config in ENVS.values():
+            config["model"] = {**config["model"], "policy_kwargs": dict(net_arch=list(args.net_arch))}
+    budgets = {env_id: {"steps": config["steps"], **config["model"], **config["make"]} for env_id, config in ENVS.items()}
+    # Round-trip through JSON so that tuples and lists compare equal with what a results file holds.
+    budgets = json.loads(json.dumps(budgets))
     results_file = args.out / "fast_path_quality.json"
     runs: dict[str, dict[str, Any]] = {}
     if results_file.exists():
-        runs = json.loads(results_file.read_text())["runs"]
+        previous = json.loads(results_file.read_text())
+        if previous.get("budgets", budgets) != budgets:
+            message = f"{results_file} holds runs with budgets {previous['budgets']}, not {budgets}; choose another --out"
+            print(f"fast_path_quality.py: error: {message}", file=sys.stderr)
+            raise SystemExit(2)
+        runs = previous["runs"]
     result: dict[str, Any] = {
         "command": " ".join(["python", "benchmarks/fast_path_quality.py", *(argv if argv is not None else sys.argv[1:])]),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}",
         "torch_threads": args.threads,
-        "budgets": {
-            env_id: {"steps": config["steps"], **config["model"], **config["make"]} for env_id, config in ENVS.items()
-        },
+        "budgets": budgets,
         "runs": runs,
         "trained_now": [],
     }

@@ -43,3 +43,21 @@ def test_quality_smoke_scores_every_path_and_env_then_resumes_without_retraining
 def test_quality_rejects_bad_arguments_with_exit_status_2(tmp_path):
     result = run_smoke(tmp_path, "--threads", "0")
     assert result.returncode == 2 and "--threads=0" in result.stderr
+
+
+def test_quality_net_arch_sets_every_env_network_and_a_results_file_keeps_one_set_of_budgets(tmp_path):
+    first = run_smoke(tmp_path, "--envs", "Pendulum-v1", "--paths", "sequential_fp32", "--net-arch", "8", "4")
+    assert first.returncode == 0, first.stderr
+    report = json.loads((tmp_path / "fast_path_quality.json").read_text())
+    assert all(budget["policy_kwargs"]["net_arch"] == [8, 4] for budget in report["budgets"].values())
+    before = (tmp_path / "fast_path_quality.json").read_bytes()
+
+    mixed = run_smoke(tmp_path, "--envs", "Pendulum-v1", "--paths", "batched_fp32")
+    assert mixed.returncode == 2
+    assert "choose another --out" in mixed.stderr and "[8, 4]" in mixed.stderr
+    assert (tmp_path / "fast_path_quality.json").read_bytes() == before
+
+
+def test_quality_rejects_a_zero_layer_width(tmp_path):
+    result = run_smoke(tmp_path, "--net-arch", "64", "0")
+    assert result.returncode == 2 and "--net-arch=64 0" in result.stderr
