@@ -273,6 +273,21 @@ class BatchedGradientPhase:
         self.obs_dim = get_flattened_obs_dim(actor.observation_space)
         self._critic_params = list(critic.parameters())
         self._critic_target_params = list(critic_target.parameters())
+        # Where each Q-network's (weight, bias) pairs sit in the flat parameter lists above.
+        position = {id(parameter): index for index, parameter in enumerate(self._critic_params)}
+        self._q_network_indices = [
+            [position[id(part)] for pair in module_weights(q_net) for part in pair] for q_net in critic.q_networks
+        ]
+
+    def _q_network_weights(self, parameters: Sequence[th.Tensor]) -> list[Weights]:
+        """
+        :param parameters: tensors in the order of the critic's ``parameters()``
+        :return: per Q-network, its (weight, bias) pairs taken from ``parameters``
+        """
+        return [
+            list(zip(parts[::2], parts[1::2], strict=True))
+            for parts in ([parameters[index] for index in indices] for indices in self._q_network_indices)
+        ]
 
     def train_critic(
         self, target_actor: th.Tensor, n_updates: int, stream: MinibatchStream, remaining: int
@@ -289,6 +304,20 @@ class BatchedGradientPhase:
         """
         optimizer = self.critic.optimizer
         actor_weights = cast_weights([(w[0], b[0]) for w, b in self.actor_layout.unflatten(target_actor[None])], self.dtype)
+        master, target_master = self._critic_params, self._critic_target_params
+        low_precision = self.dtype != th.float32
+        if low_precision:
+            # Compute copies kept between updates and refreshed with one foreach copy after each step: a
+            # differentiable cast per tensor and update (the actor phase's way) costs ~10% of a bf16 critic
+            # update in per-op overhead here, for the same rounding.
+            compute = [parameter.detach().to(self.dtype).requires_grad_(True) for parameter in master]
+            target_compute = [parameter.detach().to(self.dtype) for parameter in target_master]
+            master_grads = [th.empty_like(parameter) for parameter in master]
+            for parameter, grad in zip(master, master_grads, strict=True):
+                parameter.grad = grad
+        else:
+            compute, target_compute = master, target_master
+        q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
         losses = []
         for update in range(n_updates):
             data = stream.take(1, remaining - update)
@@ -300,32 +329,32 @@ class BatchedGradientPhase:
                     noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
                     next_actions = (next_actions + noise).clamp(-1, 1)
                 target_input = th.cat([next_obs, next_actions], dim=1).to(self.dtype)
-                next_q = th.cat(
-                    [
-                        self.critic_layout.forward(cast_weights(module_weights(q_net), self.dtype), target_input)
-                        for q_net in self.critic_target.q_networks
-                    ],
-                    dim=1,
-                ).float()
+                next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
                 next_q = next_q.min(dim=1, keepdim=True).values
                 discounts = data.discounts[0] if data.discounts is not None else self.gamma
                 target_q = data.rewards[0] + (1 - data.dones[0]) * discounts * next_q
             current_input = th.cat([obs, actions], dim=1).to(self.dtype)
-            loss = sum(
-                F.mse_loss(
-                    self.critic_layout.forward(cast_weights(module_weights(q_net), self.dtype), current_input).float(),
-                    target_q,
-                )
-                for q_net in self.critic.q_networks
-            )
+            loss = sum(F.mse_loss(self.critic_layout.forward(w, current_input).float(), target_q) for w in q_weights)
             assert isinstance(loss, th.Tensor)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            if low_precision:
+                for tensor in compute:
+                    tensor.grad = None
+                loss.backward()
+                with th.no_grad():
+                    th._foreach_copy_(master_grads, [tensor.grad for tensor in compute])
+            else:
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
             optimizer.step()
-            # The reference soft-updates the critic target after every critic step.
             with th.no_grad():
-                th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
+                # The reference soft-updates the critic target after every critic step.
+                th._foreach_lerp_(target_master, master, self.tau)
+                if low_precision:
+                    th._foreach_copy_(compute, master)
+                    th._foreach_copy_(target_compute, target_master)
             losses.append(loss.detach())
+        if low_precision:
+            optimizer.zero_grad(set_to_none=True)  # no float32 gradient buffers left behind
         return losses
 
     def train_actors(

@@ -1,5 +1,7 @@
 """The batched gradient schedule and bf16 updates of CEMTD3 / CEMDDPG (sb3_cem/batched.py), at tiny budgets."""
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,9 +16,10 @@ from tiny_cem import (
     one_torch_thread,  # noqa: F401  (autouse fixture)
 )
 from torch import nn
+from torch.nn import functional as F
 
 from sb3_cem import CEMTD3
-from sb3_cem.batched import MlpLayout, sample_minibatches
+from sb3_cem.batched import MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
 
 
 def assert_close_state_dicts(first: dict, second: dict, keys: list[str], atol: float) -> None:
@@ -67,6 +70,52 @@ def test_bfloat16_updates_stay_close_to_float32_ones():
     assert not np.array_equal(first, second)  # bf16 arithmetic did run
     # ~8 significant bits: the parameters agree to a few 1e-3 after a generation of updates, not to 1e-6.
     assert np.max(np.abs(first - second)) < 0.05
+
+
+def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, minibatches):
+    """The plain formulation of the batched bf16 critic update: every weight cast inside autograd, each update."""
+    phase, critic, critic_target = model._batched_phase, model.critic, model.critic_target
+    layout, bf16 = phase.critic_layout, th.bfloat16
+    actor = cast_weights([(w[0], b[0]) for w, b in phase.actor_layout.unflatten(target_actor[None])], bf16)
+    for index in range(len(minibatches.observations)):
+        obs, actions, next_obs = (f[index] for f in minibatches[:3])
+        with th.no_grad():
+            noise = (th.randn(len(obs), actions.shape[1]) * phase.target_policy_noise).clamp(-0.5, 0.5)
+            next_actions = (phase.actor_layout.forward(actor, next_obs.to(bf16)).float() + noise).clamp(-1, 1)
+            target_input = th.cat([next_obs, next_actions], dim=1).to(bf16)
+            next_q = th.cat(
+                [layout.forward(cast_weights(module_weights(q), bf16), target_input) for q in critic_target.q_networks], 1
+            )
+            next_q = next_q.float().min(dim=1, keepdim=True).values
+            target_q = minibatches.rewards[index] + (1 - minibatches.dones[index]) * model.gamma * next_q
+        current_input = th.cat([obs, actions], dim=1).to(bf16)
+        loss = sum(
+            F.mse_loss(layout.forward(cast_weights(module_weights(q), bf16), current_input).float(), target_q)
+            for q in critic.q_networks
+        )
+        critic.optimizer.zero_grad()
+        loss.backward()
+        critic.optimizer.step()
+        with th.no_grad():
+            th._foreach_lerp_(list(critic_target.parameters()), list(critic.parameters()), model.tau)
+
+
+def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update():
+    # The batched phase keeps bf16 copies of the critic between updates; they must follow the float32 master
+    # weights (and the soft-updated target) after every step, or updates 2.. would use stale weights.
+    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
+    reference = copy.deepcopy(model)
+    target_actor = th.as_tensor(model.cem.mean, dtype=th.float32)
+    th.manual_seed(5), np.random.seed(5)
+    losses = model._batched_phase.train_critic(target_actor, 4, MinibatchStream(model.replay_buffer, 16, None), 4)
+    th.manual_seed(5), np.random.seed(5)
+    minibatches = sample_minibatches(reference.replay_buffer, 4, 16, env=None)
+    bfloat16_critic_updates_through_differentiable_casts(reference, target_actor, minibatches)
+    assert len(losses) == 4
+    for network in ("critic", "critic_target"):
+        for mine, theirs in zip(getattr(model, network).parameters(), getattr(reference, network).parameters(), strict=True):
+            th.testing.assert_close(mine, theirs, rtol=0, atol=1e-6)
+    assert all(parameter.grad is None for parameter in model.critic.parameters())
 
 
 def test_batched_model_saves_and_loads_with_its_schedule(tmp_path):
