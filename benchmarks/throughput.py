@@ -345,8 +345,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     th.set_num_threads(args.threads)
-    peak = matmul_peak_gflops(seconds=0.2 if args.smoke else 2.0)
-    bf16_peak = matmul_peak_gflops(seconds=0.2 if args.smoke else 2.0, dtype=th.bfloat16)
+    # The peaks are measured before the models and again after every round, and their medians used: on a
+    # shared machine one 2 s reading drifted by 20% between runs, which moved the "of peak" column as much.
+    peak_seconds = 0.2 if args.smoke else 2.0
+    peak_samples = {"fp32": [matmul_peak_gflops(seconds=peak_seconds)]}
+    peak_samples["bf16"] = [matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16)]
     flops = {n_critics: flops_per_update(args.net_arch, args.batch_size, n_critics) for n_critics in (1, 2)}
 
     columns = {"td3": ("td3", None), "ddpg": ("ddpg", None)}
@@ -370,7 +373,10 @@ def main(argv: list[str] | None = None) -> dict:
         for name, model in models.items():
             active[:] = [meters[name]]
             rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
+        peak_samples["fp32"].append(matmul_peak_gflops(seconds=peak_seconds))
+        peak_samples["bf16"].append(matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16))
     hook.remove()
+    peak, bf16_peak = statistics.median(peak_samples["fp32"]), statistics.median(peak_samples["bf16"])
 
     model_flops = {
         name: cem_flops_per_update(model) if isinstance(model, CEMTD3) else flops[2 if name == "td3" else 1]
@@ -386,6 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
         "settings": {key: value for key, value in vars(args).items() if key not in ("out", "smoke")},
         "matmul_peak_gflops_fp32_256x400x300": peak,
         "matmul_peak_gflops_bf16_256x400x300": bf16_peak,
+        "matmul_peak_samples_gflops": peak_samples,
         "flops_per_update": {f"{n}_critics": {"critic": c, "actor": a} for n, (c, a) in flops.items()},
         "flops_per_update_by_column": {name: {"critic": c, "actor": a} for name, (c, a) in model_flops.items()},
         "algorithms": summary,
@@ -407,11 +414,15 @@ def write_report(result: dict, out: Path) -> None:
     :param result: what :func:`main` measured
     :param out: folder for throughput.txt and throughput.json
     """
+    samples = result["matmul_peak_samples_gflops"]
     lines = [
         f"# {result['command']}",
         f"# {result['machine']}, {result['torch_threads']} torch threads; settings {result['settings']}",
-        f"matmul peak (256x400x300): fp32 {result['matmul_peak_gflops_fp32_256x400x300']:.1f} GFLOP/s,"
-        f" bf16 {result['matmul_peak_gflops_bf16_256x400x300']:.1f} GFLOP/s",
+        f"matmul peak (256x400x300), median of {len(samples['fp32'])} readings (before and after each round):"
+        f" fp32 {result['matmul_peak_gflops_fp32_256x400x300']:.1f} GFLOP/s"
+        f" ({min(samples['fp32']):.0f}..{max(samples['fp32']):.0f}),"
+        f" bf16 {result['matmul_peak_gflops_bf16_256x400x300']:.1f} GFLOP/s"
+        f" ({min(samples['bf16']):.0f}..{max(samples['bf16']):.0f})",
         f"{'algorithm':<21} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
         f" {'of fp32 peak':>12} {'of bf16 peak':>12} {'held MiB':>9}",
     ]

@@ -1,6 +1,7 @@
 """benchmarks/throughput.py --smoke measures all four algorithms side by side and writes its report."""
 
 import json
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -41,6 +42,11 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     # whatever the schedule (a batched step of n_grad actors counts n_grad updates).
     for name in cem_columns:
         assert algorithms[name]["updates_per_env_step"] == 2.0, name
+    # The peaks: medians of one reading before the models and one after each of the smoke run's 2 rounds.
+    samples = report["matmul_peak_samples_gflops"]
+    assert len(samples["fp32"]) == len(samples["bf16"]) == 3
+    assert report["matmul_peak_gflops_fp32_256x400x300"] == statistics.median(samples["fp32"])
+    assert report["matmul_peak_gflops_bf16_256x400x300"] == statistics.median(samples["bf16"])
     ratio = algorithms["cem_td3"]["env_steps_per_s"] / algorithms["td3"]["env_steps_per_s"]
     assert report["ratios"]["cem_td3/td3"] == ratio
     assert set(report["ratios"]) == {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns}
