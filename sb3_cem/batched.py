@@ -12,7 +12,8 @@ actor phase (the reference's actor target is only read by the critic phase, whic
 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
-weights are cast once per update, or once per phase for the networks that do not change in it.
+weights are cast once per update (the critic's into bf16 copies kept between updates), or once per phase for
+the networks that do not change in it.
 """
 
 from collections.abc import Sequence
