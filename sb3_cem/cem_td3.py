@@ -33,6 +33,8 @@ SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
 GRADIENT_BUDGETS = ("reference", "paper")
 GRADIENT_SCHEDULES = ("sequential", "batched")
+# torch.set_float32_matmul_precision's values; on CPU, "medium" lets oneDNN compute float32 matmuls in bf16.
+MATMUL_PRECISIONS = ("highest", "high", "medium")
 
 
 def check_cem_rl_arguments(
@@ -53,6 +55,7 @@ def check_cem_rl_arguments(
     gradient_budget: str,
     gradient_schedule: str = "sequential",
     update_dtype: str = "float32",
+    matmul_precision: str = "highest",
 ) -> None:
     """
     Validate the constructor arguments of the CEM-RL algorithms (SB3 accepts several of them silently).
@@ -75,6 +78,7 @@ def check_cem_rl_arguments(
     :param gradient_budget: one of ``GRADIENT_BUDGETS``
     :param gradient_schedule: one of ``GRADIENT_SCHEDULES``
     :param update_dtype: one of ``BATCHED_DTYPES``; other than float32 only with the batched schedule
+    :param matmul_precision: one of ``MATMUL_PRECISIONS``
     :raises ValueError: naming the first argument outside its allowed range
     """
     check_cem_arguments(pop_size, sigma_init, damp, damp_limit)
@@ -101,6 +105,8 @@ def check_cem_rl_arguments(
         raise ValueError(f"update_dtype must be one of {tuple(BATCHED_DTYPES)}, got {update_dtype!r}")
     if update_dtype != "float32" and gradient_schedule != "batched":
         raise ValueError(f"update_dtype={update_dtype!r} needs gradient_schedule='batched', got {gradient_schedule!r}")
+    if matmul_precision not in MATMUL_PRECISIONS:
+        raise ValueError(f"matmul_precision must be one of {MATMUL_PRECISIONS}, got {matmul_precision!r}")
 
 
 def gradient_elite_count(fitness: np.ndarray, parents: int, n_grad: int) -> int:
@@ -190,6 +196,11 @@ class CEMTD3(OffPolicyAlgorithm):
     :param update_dtype: ``"float32"``, or ``"bfloat16"`` for the network arithmetic of the batched
         schedule's updates (matmuls and activations in bf16; master weights, losses, Adam state and soft
         updates in float32)
+    :param matmul_precision: ``torch.set_float32_matmul_precision`` in effect during the gradient steps (and
+        restored after them), with either schedule. ``"highest"`` (default) is plain float32; on a CPU with
+        bf16 support, ``"medium"`` lets oneDNN compute the float32 matmuls in bf16 (inputs rounded to bf16,
+        float32 accumulation and outputs), so weights, activations and Adam stay float32 without any cast in
+        Python
     :param policy_delay: TD3's delayed policy updates, adapted to CEM-RL's separate critic and actor phases:
         each improved actor gets ``1 / policy_delay`` of the actor updates its budget gives
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy
@@ -246,6 +257,7 @@ class CEMTD3(OffPolicyAlgorithm):
         gradient_budget: str = "reference",
         gradient_schedule: str = "sequential",
         update_dtype: str = "float32",
+        matmul_precision: str = "highest",
         policy_delay: int = 1,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
@@ -279,6 +291,7 @@ class CEMTD3(OffPolicyAlgorithm):
             gradient_budget=gradient_budget,
             gradient_schedule=gradient_schedule,
             update_dtype=update_dtype,
+            matmul_precision=matmul_precision,
         )
         super().__init__(
             policy,
@@ -319,6 +332,7 @@ class CEMTD3(OffPolicyAlgorithm):
         self.gradient_budget = gradient_budget
         self.gradient_schedule = gradient_schedule
         self.update_dtype = update_dtype
+        self.matmul_precision = matmul_precision
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -516,10 +530,15 @@ class CEMTD3(OffPolicyAlgorithm):
         self._update_learning_rate([self.critic.optimizer])
         critic_losses: list[float] = []
         actor_losses: list[float] = []
-        if self._batched_phase is not None:
-            critic_losses, actor_losses = self._improve_together(population, n_critic, n_actor)
-        for index in range(self.n_grad if self._batched_phase is None else 0):
-            population[index] = self._train_individual(population[index], n_critic, n_actor, critic_losses, actor_losses)
+        previous_precision = th.get_float32_matmul_precision()
+        th.set_float32_matmul_precision(self.matmul_precision)
+        try:
+            if self._batched_phase is not None:
+                critic_losses, actor_losses = self._improve_together(population, n_critic, n_actor)
+            for index in range(self.n_grad if self._batched_phase is None else 0):
+                population[index] = self._train_individual(population[index], n_critic, n_actor, critic_losses, actor_losses)
+        finally:
+            th.set_float32_matmul_precision(previous_precision)
         self.policy.set_training_mode(False)
         self._rl_actor.set_training_mode(False)
         return {

@@ -118,11 +118,57 @@ def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update():
     assert all(parameter.grad is None for parameter in model.critic.parameters())
 
 
+def cpu_rounds_float32_matmuls_to_bf16_at_medium_precision() -> bool:
+    a = th.randn(64, 64, generator=th.Generator().manual_seed(0))
+    exact = a @ a
+    previous = th.get_float32_matmul_precision()
+    th.set_float32_matmul_precision("medium")
+    try:
+        return not th.equal(a @ a, exact)
+    finally:
+        th.set_float32_matmul_precision(previous)
+
+
+@pytest.mark.parametrize("schedule, method", [("sequential", "_train_individual"), ("batched", "_improve_together")])
+def test_matmul_precision_is_in_effect_during_gradient_steps_only(schedule, method, monkeypatch):
+    model = make_model(CEMTD3, gradient_schedule=schedule, matmul_precision="medium")
+    seen = []
+    original = getattr(model, method)
+
+    def spy(*args, **kwargs):
+        seen.append(th.get_float32_matmul_precision())
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model, method, spy)
+    model.learn(3 * GENERATION_STEPS)
+    assert seen and set(seen) == {"medium"}
+    assert th.get_float32_matmul_precision() == "highest"
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("gradient step failed")
+
+    monkeypatch.setattr(model, method, fail)
+    with pytest.raises(RuntimeError, match="gradient step failed"):
+        model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert th.get_float32_matmul_precision() == "highest"
+
+
+@pytest.mark.skipif(
+    not cpu_rounds_float32_matmuls_to_bf16_at_medium_precision(), reason="this CPU computes float32 matmuls exactly"
+)
+def test_medium_matmul_precision_rounds_the_updates_like_bf16():
+    highest = make_model(CEMTD3, gradient_schedule="batched").learn(3 * GENERATION_STEPS)
+    medium = make_model(CEMTD3, gradient_schedule="batched", matmul_precision="medium").learn(3 * GENERATION_STEPS)
+    assert not np.array_equal(highest.cem.mean, medium.cem.mean)
+    assert np.max(np.abs(highest.cem.mean - medium.cem.mean)) < 0.05
+
+
 def test_batched_model_saves_and_loads_with_its_schedule(tmp_path):
-    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(3 * GENERATION_STEPS)
+    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16", matmul_precision="medium")
+    model.learn(3 * GENERATION_STEPS)
     model.save(tmp_path / "model.zip")
     loaded = CEMTD3.load(tmp_path / "model.zip", env=gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS))
-    assert (loaded.gradient_schedule, loaded.update_dtype) == ("batched", "bfloat16")
+    assert (loaded.gradient_schedule, loaded.update_dtype, loaded.matmul_precision) == ("batched", "bfloat16", "medium")
     for key, value in model.critic.optimizer.state_dict()["state"].items():
         assert th.equal(value["exp_avg_sq"], loaded.critic.optimizer.state_dict()["state"][key]["exp_avg_sq"])
     loaded.learn(GENERATION_STEPS, reset_num_timesteps=False)
@@ -165,6 +211,7 @@ def test_mlp_layout_rejects_layers_it_cannot_batch():
         (dict(gradient_schedule="parallel"), "gradient_schedule must be one of"),
         (dict(update_dtype="float16"), "update_dtype must be one of"),
         (dict(update_dtype="bfloat16"), "needs gradient_schedule='batched'"),
+        (dict(matmul_precision="low"), "matmul_precision must be one of"),
     ],
 )
 @pytest.mark.parametrize("algo", ALGOS)
