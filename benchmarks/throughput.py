@@ -5,7 +5,10 @@ All four use the same networks (400-300) and batch size (100, CEM-RL's), each at
 (TD3/DDPG: one critic update per env step, actor every policy_delay; CEM-RL: the reference budget). CEMTD3 and
 CEMDDPG run in the variants named by ``--variants``: ``sequential`` (the reference's schedule in fp32, columns
 ``cem_td3`` and ``cem_ddpg``), ``batched`` (``gradient_schedule="batched"``) and ``batched_bf16`` (the same with
-``update_dtype="bfloat16"``), columns ``cem_td3_<variant>``. Each model is
+``update_dtype="bfloat16"``), ``sequential_medium`` and ``batched_medium`` (``matmul_precision="medium"``: oneDNN
+computes the float32 matmuls in bf16), columns ``cem_td3_<variant>``; with a ``medium`` variant SB3's TD3 is also
+measured under ``torch.set_float32_matmul_precision("medium")`` (column ``td3_medium``), so that the ratio
+against a TD3 given the same setting is in the report too. Each model is
 first trained past ``learning_starts``, then measured in interleaved rounds (TD3, DDPG, CEMTD3, CEMDDPG, TD3, ...)
 so that machine drift cancels; medians over rounds. One round is ``--chunk-steps`` env steps for TD3/DDPG and one
 generation for CEM-RL.
@@ -22,6 +25,7 @@ states, replay buffer, CEM state) and the peak RSS of the whole run.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -29,6 +33,7 @@ import resource
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +57,22 @@ VARIANTS = {
     "sequential": {"gradient_schedule": "sequential"},
     "batched": {"gradient_schedule": "batched"},
     "batched_bf16": {"gradient_schedule": "batched", "update_dtype": "bfloat16"},
+    "sequential_medium": {"gradient_schedule": "sequential", "matmul_precision": "medium"},
+    "batched_medium": {"gradient_schedule": "batched", "matmul_precision": "medium"},
 }
+# SB3 columns run under a float32 matmul precision other than torch's default.
+SB3_PRECISIONS = {"td3_medium": "medium"}
+
+
+@contextlib.contextmanager
+def float32_matmul_precision(precision: str) -> Iterator[None]:
+    """:param precision: ``torch.set_float32_matmul_precision``'s value inside the block (restored after)"""
+    previous = th.get_float32_matmul_precision()
+    th.set_float32_matmul_precision(precision)
+    try:
+        yield
+    finally:
+        th.set_float32_matmul_precision(previous)
 
 
 def column(algorithm: str, variant: str) -> str:
@@ -66,7 +86,19 @@ def column(algorithm: str, variant: str) -> str:
 
 def baseline(name: str) -> str:
     """:param name: a column name; :return: the SB3 algorithm it is compared with (td3 or ddpg)"""
-    return "td3" if name.startswith("cem_td3") or name == "td3" else "ddpg"
+    return "td3" if name.startswith(("cem_td3", "td3")) else "ddpg"
+
+
+def compared_pairs(columns: list[str]) -> list[tuple[str, str]]:
+    """
+    :param columns: the report's column names
+    :return: (column, reference) pairs whose env steps/s ratio is reported: every column but the SB3 baselines
+        against its SB3 baseline, and CEM-TD3's medium-precision columns also against ``td3_medium``
+    """
+    pairs = [(name, baseline(name)) for name in columns if name not in ("td3", "ddpg")]
+    if "td3_medium" in columns:
+        pairs += [(name, "td3_medium") for name in columns if name.startswith("cem_td3") and name.endswith("_medium")]
+    return pairs
 
 
 def held_memory_mib(model: BaseAlgorithm) -> float:
@@ -353,6 +385,8 @@ def main(argv: list[str] | None = None) -> dict:
     flops = {n_critics: flops_per_update(args.net_arch, args.batch_size, n_critics) for n_critics in (1, 2)}
 
     columns = {"td3": ("td3", None), "ddpg": ("ddpg", None)}
+    if any(VARIANTS[variant].get("matmul_precision") == "medium" for variant in args.variants):
+        columns["td3_medium"] = ("td3", None)
     for variant in args.variants:
         for algorithm in ("cem_td3", "cem_ddpg"):
             columns[column(algorithm, variant)] = (algorithm, variant)
@@ -364,7 +398,8 @@ def main(argv: list[str] | None = None) -> dict:
         meters[name] = UpdateMeter(models[name], "_improve_by_gradient" if name.startswith("cem_") else "train")
         active[:] = [meters[name]]
         # Warm up past learning_starts; CEM-RL also needs one generation with gradient steps done.
-        models[name].learn(args.learning_starts)
+        with float32_matmul_precision(SB3_PRECISIONS.get(name, "highest")):
+            models[name].learn(args.learning_starts)
         if name.startswith("cem_"):
             models[name].learn(1, reset_num_timesteps=False)
 
@@ -372,18 +407,20 @@ def main(argv: list[str] | None = None) -> dict:
     for _ in range(args.rounds):
         for name, model in models.items():
             active[:] = [meters[name]]
-            rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
+            with float32_matmul_precision(SB3_PRECISIONS.get(name, "highest")):
+                rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
         peak_samples["fp32"].append(matmul_peak_gflops(seconds=peak_seconds))
         peak_samples["bf16"].append(matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16))
     hook.remove()
     peak, bf16_peak = statistics.median(peak_samples["fp32"]), statistics.median(peak_samples["bf16"])
 
     model_flops = {
-        name: cem_flops_per_update(model) if isinstance(model, CEMTD3) else flops[2 if name == "td3" else 1]
+        name: cem_flops_per_update(model) if isinstance(model, CEMTD3) else flops[2 if name.startswith("td3") else 1]
         for name, model in models.items()
     }
     summary = {
-        name: summarise(rounds[name], model_flops[name], peak, bf16_peak if "bf16" in name else None) for name in columns
+        name: summarise(rounds[name], model_flops[name], peak, bf16_peak if name.endswith(("bf16", "medium")) else None)
+        for name in columns
     }
     result = {
         "command": " ".join(["python", "benchmarks/throughput.py", *(argv if argv is not None else sys.argv[1:])]),
@@ -399,9 +436,8 @@ def main(argv: list[str] | None = None) -> dict:
         "held_memory_mib": {name: held_memory_mib(model) for name, model in models.items()},
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "ratios": {
-            f"{name}/{baseline(name)}": summary[name]["env_steps_per_s"] / summary[baseline(name)]["env_steps_per_s"]
-            for name in columns
-            if name.startswith("cem_")
+            f"{name}/{reference}": summary[name]["env_steps_per_s"] / summary[reference]["env_steps_per_s"]
+            for name, reference in compared_pairs(list(columns))
         },
         "rounds": rounds,
     }
@@ -423,13 +459,13 @@ def write_report(result: dict, out: Path) -> None:
         f" ({min(samples['fp32']):.0f}..{max(samples['fp32']):.0f}),"
         f" bf16 {result['matmul_peak_gflops_bf16_256x400x300']:.1f} GFLOP/s"
         f" ({min(samples['bf16']):.0f}..{max(samples['bf16']):.0f})",
-        f"{'algorithm':<21} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
+        f"{'algorithm':<27} {'env steps/s':>12} {'updates/s':>10} {'upd/step':>9} {'in updates':>10} {'GFLOP/s':>8}"
         f" {'of fp32 peak':>12} {'of bf16 peak':>12} {'held MiB':>9}",
     ]
     for name, s in result["algorithms"].items():
         bf16 = f"{s['fraction_of_bf16_matmul_peak']:12.0%}" if "fraction_of_bf16_matmul_peak" in s else f"{'':>12}"
         lines.append(
-            f"{name:<21} {s['env_steps_per_s']:12.1f} {s['updates_per_s']:10.1f} {s['updates_per_env_step']:9.2f}"
+            f"{name:<27} {s['env_steps_per_s']:12.1f} {s['updates_per_s']:10.1f} {s['updates_per_env_step']:9.2f}"
             f" {s['update_time_fraction']:10.0%} {s['update_gflops']:8.1f} {s['fraction_of_matmul_peak']:12.0%}"
             f" {bf16} {result['held_memory_mib'][name]:9.0f}"
         )

@@ -29,8 +29,9 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     algorithms = report["algorithms"]
-    cem_columns = {f"{algo}{suffix}" for algo in ("cem_td3", "cem_ddpg") for suffix in ("", "_batched", "_batched_bf16")}
-    assert set(algorithms) == {"td3", "ddpg"} | cem_columns
+    suffixes = ("", "_batched", "_batched_bf16", "_sequential_medium", "_batched_medium")
+    cem_columns = {f"{algo}{suffix}" for algo in ("cem_td3", "cem_ddpg") for suffix in suffixes}
+    assert set(algorithms) == {"td3", "ddpg", "td3_medium"} | cem_columns
     for name, summary in algorithms.items():
         assert summary["env_steps_per_s"] > 0 and summary["updates_per_s"] > 0, name
         assert 0 < summary["update_gflops"] and 0 < summary["fraction_of_matmul_peak"] < 1, name
@@ -49,7 +50,9 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert report["matmul_peak_gflops_bf16_256x400x300"] == statistics.median(samples["bf16"])
     ratio = algorithms["cem_td3"]["env_steps_per_s"] / algorithms["td3"]["env_steps_per_s"]
     assert report["ratios"]["cem_td3/td3"] == ratio
-    assert set(report["ratios"]) == {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns}
+    against_sb3 = {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns | {"td3_medium"}}
+    against_td3_medium = {f"cem_td3{suffix}/td3_medium" for suffix in ("_sequential_medium", "_batched_medium")}
+    assert set(report["ratios"]) == against_sb3 | against_td3_medium
     flops = report["flops_per_update"]
     assert flops["2_critics"]["critic"] > flops["1_critics"]["critic"] > 0
     assert flops["2_critics"]["actor"] > 0 and flops["1_critics"]["actor"] > 0
@@ -84,3 +87,23 @@ def test_held_memory_counts_the_replay_buffer_once_and_the_networks(algo):
 def test_throughput_rejects_bad_arguments_with_exit_status_2(argument, message):
     result = subprocess.run([sys.executable, "benchmarks/throughput.py", *argument], cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 2 and message in result.stderr
+
+
+def test_throughput_medium_variants_add_a_td3_column_under_the_same_precision(tmp_path):
+    variants = "sequential_medium,batched_medium"
+    result = subprocess.run(
+        [sys.executable, "benchmarks/throughput.py", "--smoke", "--variants", variants, "--out", str(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "throughput.json").read_text())
+    medium_columns = {f"{algo}_{variant}" for algo in ("cem_td3", "cem_ddpg") for variant in variants.split(",")}
+    assert set(report["algorithms"]) == {"td3", "ddpg", "td3_medium"} | medium_columns
+    assert report["algorithms"]["td3_medium"]["updates_per_env_step"] == 1.5
+    speed = {name: summary["env_steps_per_s"] for name, summary in report["algorithms"].items()}
+    assert report["ratios"]["td3_medium/td3"] == speed["td3_medium"] / speed["td3"]
+    assert report["ratios"]["cem_td3_batched_medium/td3_medium"] == speed["cem_td3_batched_medium"] / speed["td3_medium"]
+    assert "cem_ddpg_batched_medium/td3_medium" not in report["ratios"]
