@@ -9,6 +9,8 @@ when its mean final return lies within the seed spread (min to max over seeds) o
     sequential_fp32   gradient_schedule="sequential" (the reference's), float32
     batched_fp32      gradient_schedule="batched", float32
     batched_bf16      gradient_schedule="batched", update_dtype="bfloat16"
+    sequential_medium gradient_schedule="sequential", matmul_precision="medium" (oneDNN's bf16 matmuls)
+    batched_medium    gradient_schedule="batched", matmul_precision="medium"
 
 Resumable: every finished run is written at once to ``<out>/fast_path_quality.json``; a run already there
 is not trained again, so an interrupted invocation continues where it stopped.
@@ -44,6 +46,8 @@ PATHS = {
     "sequential_fp32": {"gradient_schedule": "sequential"},
     "batched_fp32": {"gradient_schedule": "batched"},
     "batched_bf16": {"gradient_schedule": "batched", "update_dtype": "bfloat16"},
+    "sequential_medium": {"gradient_schedule": "sequential", "matmul_precision": "medium"},
+    "batched_medium": {"gradient_schedule": "batched", "matmul_precision": "medium"},
 }
 REFERENCE_PATH = "sequential_fp32"
 # Per env: CEMTD3 settings and the step budget, small enough for a 2-core machine (minutes per run).
@@ -148,7 +152,7 @@ def write_report(result: dict[str, Any], out: Path) -> None:
     os.replace(temporary, target)  # a crash never leaves a half-written results file
     lines = [f"# {result['command']}", f"# {result['machine']}, {result['torch_threads']} torch threads"]
     lines.append(
-        f"{'env':<17} {'path':<16} {'seeds':<8} {'mean':>9} {'std':>8} {'min':>9} {'max':>9} {'train s':>8}"
+        f"{'env':<17} {'path':<18} {'seeds':<8} {'mean':>9} {'std':>8} {'min':>9} {'max':>9} {'train s':>8}"
         f" {'speedup':>8} {'in spread':>9} {'not below':>9}"
     )
     for env_id, paths in result["summary"].items():
@@ -156,7 +160,7 @@ def write_report(result: dict[str, Any], out: Path) -> None:
             within = s.get("within_reference_seed_spread")
             not_below = s.get("not_below_reference_seed_spread")
             lines.append(
-                f"{env_id:<17} {path:<16} {','.join(map(str, s['seeds'])):<8} {s['mean']:9.1f} {s['std']:8.1f}"
+                f"{env_id:<17} {path:<18} {','.join(map(str, s['seeds'])):<8} {s['mean']:9.1f} {s['std']:8.1f}"
                 f" {s['min']:9.1f} {s['max']:9.1f} {s['train_seconds_mean']:8.1f}"
                 f" {s.get('speedup_vs_reference', 1.0):8.2f} {yes_no(within):>9} {yes_no(not_below):>9}"
             )

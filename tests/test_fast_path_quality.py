@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PATHS = {"sequential_fp32", "batched_fp32", "batched_bf16"}
+PATHS = {"sequential_fp32", "batched_fp32", "batched_bf16", "sequential_medium", "batched_medium"}
 ENVS = {"Pendulum-v1", "QuadrupedFlat-v0"}
 
 
