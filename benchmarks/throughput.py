@@ -25,7 +25,6 @@ states, replay buffer, CEM state) and the peak RSS of the whole run.
 """
 
 import argparse
-import contextlib
 import json
 import os
 import platform
@@ -33,7 +32,6 @@ import resource
 import statistics
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +48,7 @@ from torch.utils.flop_counter import FlopCounterMode
 import quadruped_env  # noqa: F401  (registers the ids)
 from sb3_cem import CEMDDPG, CEMTD3
 from sb3_cem.batched import MinibatchStream
+from sb3_cem.precision import float32_matmul_precision
 
 ALGORITHMS = {"td3": TD3, "ddpg": DDPG, "cem_td3": CEMTD3, "cem_ddpg": CEMDDPG}
 # CEM-RL variants: constructor arguments; "sequential" keeps the plain column names cem_td3 / cem_ddpg.
@@ -62,17 +61,6 @@ VARIANTS = {
 }
 # SB3 columns run under a float32 matmul precision other than torch's default.
 SB3_PRECISIONS = {"td3_medium": "medium"}
-
-
-@contextlib.contextmanager
-def float32_matmul_precision(precision: str) -> Iterator[None]:
-    """:param precision: ``torch.set_float32_matmul_precision``'s value inside the block (restored after)"""
-    previous = th.get_float32_matmul_precision()
-    th.set_float32_matmul_precision(precision)
-    try:
-        yield
-    finally:
-        th.set_float32_matmul_precision(previous)
 
 
 def column(algorithm: str, variant: str) -> str:

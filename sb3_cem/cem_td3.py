@@ -27,14 +27,13 @@ from sb3_cem.batched import (
     fast_optimizer_kwargs,
     stack_losses,
 )
+from sb3_cem.precision import MATMUL_PRECISIONS, float32_matmul_precision
 from sb3_cem.sep_cem import SepCEM, check_cem_arguments, check_integer
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
 GRADIENT_BUDGETS = ("reference", "paper")
 GRADIENT_SCHEDULES = ("sequential", "batched")
-# torch.set_float32_matmul_precision's values; on CPU, "medium" lets oneDNN compute float32 matmuls in bf16.
-MATMUL_PRECISIONS = ("highest", "high", "medium")
 
 
 def check_cem_rl_arguments(
@@ -530,15 +529,11 @@ class CEMTD3(OffPolicyAlgorithm):
         self._update_learning_rate([self.critic.optimizer])
         critic_losses: list[float] = []
         actor_losses: list[float] = []
-        previous_precision = th.get_float32_matmul_precision()
-        th.set_float32_matmul_precision(self.matmul_precision)
-        try:
+        with float32_matmul_precision(self.matmul_precision):
             if self._batched_phase is not None:
                 critic_losses, actor_losses = self._improve_together(population, n_critic, n_actor)
             for index in range(self.n_grad if self._batched_phase is None else 0):
                 population[index] = self._train_individual(population[index], n_critic, n_actor, critic_losses, actor_losses)
-        finally:
-            th.set_float32_matmul_precision(previous_precision)
         self.policy.set_training_mode(False)
         self._rl_actor.set_training_mode(False)
         return {

@@ -18,14 +18,18 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 import throughput  # noqa: E402
 
 
-def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "benchmarks/throughput.py", "--smoke", "--out", str(tmp_path)],
+def run_smoke(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "benchmarks/throughput.py", "--smoke", *extra, "--out", str(out)],
         cwd=REPO,
         capture_output=True,
         text=True,
         timeout=300,
     )
+
+
+def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
+    result = run_smoke(tmp_path)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     algorithms = report["algorithms"]
@@ -91,13 +95,7 @@ def test_throughput_rejects_bad_arguments_with_exit_status_2(argument, message):
 
 def test_throughput_medium_variants_add_a_td3_column_under_the_same_precision(tmp_path):
     variants = "sequential_medium,batched_medium"
-    result = subprocess.run(
-        [sys.executable, "benchmarks/throughput.py", "--smoke", "--variants", variants, "--out", str(tmp_path)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    result = run_smoke(tmp_path, "--variants", variants)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     medium_columns = {f"{algo}_{variant}" for algo in ("cem_td3", "cem_ddpg") for variant in variants.split(",")}
