@@ -6,9 +6,12 @@ All four use the same networks (400-300) and batch size (100, CEM-RL's), each at
 CEMDDPG run in the variants named by ``--variants``: ``sequential`` (the reference's schedule in fp32, columns
 ``cem_td3`` and ``cem_ddpg``), ``batched`` (``gradient_schedule="batched"``) and ``batched_bf16`` (the same with
 ``update_dtype="bfloat16"``), ``sequential_medium`` and ``batched_medium`` (``matmul_precision="medium"``: oneDNN
-computes the float32 matmuls in bf16), columns ``cem_td3_<variant>``; with a ``medium`` variant SB3's TD3 is also
-measured under ``torch.set_float32_matmul_precision("medium")`` (column ``td3_medium``), so that the ratio
-against a TD3 given the same setting is in the report too. Each model is
+computes the float32 matmuls in bf16), ``sequential_no_flush`` and ``batched_bf16_no_flush``
+(``flush_denormal=False``: subnormal floats computed as such during the gradient steps, as torch does by
+default; every other variant flushes them, CEMTD3's default), columns ``cem_td3_<variant>``. SB3's TD3 runs as
+SB3 runs it (column ``td3``) and also with subnormals flushed during its whole run (``td3_flush``) and, with a
+``medium`` variant, with that and ``torch.set_float32_matmul_precision("medium")`` (``td3_medium``), so that
+the ratios against a TD3 given the same settings are in the report too. Each model is
 first trained past ``learning_starts``, then measured in interleaved rounds (TD3, DDPG, CEMTD3, CEMDDPG, TD3, ...)
 so that machine drift cancels; medians over rounds. One round is ``--chunk-steps`` env steps for TD3/DDPG and one
 generation for CEM-RL.
@@ -25,6 +28,7 @@ states, replay buffer, CEM state) and the peak RSS of the whole run.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -48,7 +52,7 @@ from torch.utils.flop_counter import FlopCounterMode
 import quadruped_env  # noqa: F401  (registers the ids)
 from sb3_cem import CEMDDPG, CEMTD3
 from sb3_cem.batched import MinibatchStream
-from sb3_cem.precision import float32_matmul_precision
+from sb3_cem.precision import float32_matmul_precision, flush_denormals
 
 ALGORITHMS = {"td3": TD3, "ddpg": DDPG, "cem_td3": CEMTD3, "cem_ddpg": CEMDDPG}
 # CEM-RL variants: constructor arguments; "sequential" keeps the plain column names cem_td3 / cem_ddpg.
@@ -58,9 +62,29 @@ VARIANTS = {
     "batched_bf16": {"gradient_schedule": "batched", "update_dtype": "bfloat16"},
     "sequential_medium": {"gradient_schedule": "sequential", "matmul_precision": "medium"},
     "batched_medium": {"gradient_schedule": "batched", "matmul_precision": "medium"},
+    "sequential_no_flush": {"gradient_schedule": "sequential", "flush_denormal": False},
+    "batched_bf16_no_flush": {"gradient_schedule": "batched", "update_dtype": "bfloat16", "flush_denormal": False},
 }
-# SB3 columns run under a float32 matmul precision other than torch's default.
-SB3_PRECISIONS = {"td3_medium": "medium"}
+# SB3 columns run with torch's settings changed: the float32 matmul precision, flushing of subnormals.
+SB3_SETTINGS = {
+    "td3": ("highest", False),
+    "ddpg": ("highest", False),
+    "td3_flush": ("highest", True),
+    "td3_medium": ("medium", True),
+}
+
+
+def sb3_settings(name: str) -> contextlib.ExitStack:
+    """
+    :param name: a column name
+    :return: a context that applies the column's torch settings (SB3 columns; CEM-RL sets its own)
+    """
+    stack = contextlib.ExitStack()
+    if name in SB3_SETTINGS:
+        precision, flush = SB3_SETTINGS[name]
+        stack.enter_context(float32_matmul_precision(precision))
+        stack.enter_context(flush_denormals(flush))
+    return stack
 
 
 def column(algorithm: str, variant: str) -> str:
@@ -81,11 +105,16 @@ def compared_pairs(columns: list[str]) -> list[tuple[str, str]]:
     """
     :param columns: the report's column names
     :return: (column, reference) pairs whose env steps/s ratio is reported: every column but the SB3 baselines
-        against its SB3 baseline, and CEM-TD3's medium-precision columns also against ``td3_medium``
+        against its SB3 baseline, and CEM-TD3's columns also against the TD3 column with the same settings:
+        ``td3_medium`` for the medium-precision ones, ``td3_flush`` for the others that flush subnormals
     """
     pairs = [(name, baseline(name)) for name in columns if name not in ("td3", "ddpg")]
-    if "td3_medium" in columns:
-        pairs += [(name, "td3_medium") for name in columns if name.startswith("cem_td3") and name.endswith("_medium")]
+    for name in columns:
+        if not name.startswith("cem_td3") or name.endswith("_no_flush"):
+            continue
+        reference = "td3_medium" if name.endswith("_medium") else "td3_flush"
+        if reference in columns:
+            pairs.append((name, reference))
     return pairs
 
 
@@ -372,7 +401,7 @@ def main(argv: list[str] | None = None) -> dict:
     peak_samples["bf16"] = [matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16)]
     flops = {n_critics: flops_per_update(args.net_arch, args.batch_size, n_critics) for n_critics in (1, 2)}
 
-    columns = {"td3": ("td3", None), "ddpg": ("ddpg", None)}
+    columns = {"td3": ("td3", None), "ddpg": ("ddpg", None), "td3_flush": ("td3", None)}
     if any(VARIANTS[variant].get("matmul_precision") == "medium" for variant in args.variants):
         columns["td3_medium"] = ("td3", None)
     for variant in args.variants:
@@ -386,7 +415,7 @@ def main(argv: list[str] | None = None) -> dict:
         meters[name] = UpdateMeter(models[name], "_improve_by_gradient" if name.startswith("cem_") else "train")
         active[:] = [meters[name]]
         # Warm up past learning_starts; CEM-RL also needs one generation with gradient steps done.
-        with float32_matmul_precision(SB3_PRECISIONS.get(name, "highest")):
+        with sb3_settings(name):
             models[name].learn(args.learning_starts)
         if name.startswith("cem_"):
             models[name].learn(1, reset_num_timesteps=False)
@@ -395,7 +424,7 @@ def main(argv: list[str] | None = None) -> dict:
     for _ in range(args.rounds):
         for name, model in models.items():
             active[:] = [meters[name]]
-            with float32_matmul_precision(SB3_PRECISIONS.get(name, "highest")):
+            with sb3_settings(name):
                 rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
         peak_samples["fp32"].append(matmul_peak_gflops(seconds=peak_seconds))
         peak_samples["bf16"].append(matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16))

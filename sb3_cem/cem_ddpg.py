@@ -43,6 +43,7 @@ class CEMDDPG(CEMTD3):
     :param gradient_schedule: ``"sequential"`` (the reference's) or ``"batched"``, see ``CEMTD3``
     :param update_dtype: ``"float32"`` or ``"bfloat16"`` (batched schedule only), see ``CEMTD3``
     :param matmul_precision: ``"highest"``, ``"high"`` or ``"medium"`` during the gradient steps, see ``CEMTD3``
+    :param flush_denormal: whether subnormal floats are flushed to zero during the gradient steps, see ``CEMTD3``
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -80,6 +81,7 @@ class CEMDDPG(CEMTD3):
         gradient_schedule: str = "sequential",
         update_dtype: str = "float32",
         matmul_precision: str = "highest",
+        flush_denormal: bool = True,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -113,6 +115,7 @@ class CEMDDPG(CEMTD3):
             gradient_schedule=gradient_schedule,
             update_dtype=update_dtype,
             matmul_precision=matmul_precision,
+            flush_denormal=flush_denormal,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,

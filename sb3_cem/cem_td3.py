@@ -27,7 +27,7 @@ from sb3_cem.batched import (
     fast_optimizer_kwargs,
     stack_losses,
 )
-from sb3_cem.precision import MATMUL_PRECISIONS, float32_matmul_precision
+from sb3_cem.precision import MATMUL_PRECISIONS, float32_matmul_precision, flush_denormals
 from sb3_cem.sep_cem import SepCEM, check_cem_arguments, check_integer
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
@@ -55,6 +55,7 @@ def check_cem_rl_arguments(
     gradient_schedule: str = "sequential",
     update_dtype: str = "float32",
     matmul_precision: str = "highest",
+    flush_denormal: bool = True,
 ) -> None:
     """
     Validate the constructor arguments of the CEM-RL algorithms (SB3 accepts several of them silently).
@@ -78,6 +79,7 @@ def check_cem_rl_arguments(
     :param gradient_schedule: one of ``GRADIENT_SCHEDULES``
     :param update_dtype: one of ``BATCHED_DTYPES``; other than float32 only with the batched schedule
     :param matmul_precision: one of ``MATMUL_PRECISIONS``
+    :param flush_denormal: a bool
     :raises ValueError: naming the first argument outside its allowed range
     """
     check_cem_arguments(pop_size, sigma_init, damp, damp_limit)
@@ -106,6 +108,8 @@ def check_cem_rl_arguments(
         raise ValueError(f"update_dtype={update_dtype!r} needs gradient_schedule='batched', got {gradient_schedule!r}")
     if matmul_precision not in MATMUL_PRECISIONS:
         raise ValueError(f"matmul_precision must be one of {MATMUL_PRECISIONS}, got {matmul_precision!r}")
+    if not isinstance(flush_denormal, bool | np.bool_):
+        raise ValueError(f"flush_denormal must be True or False, got {flush_denormal!r}")
 
 
 def gradient_elite_count(fitness: np.ndarray, parents: int, n_grad: int) -> int:
@@ -200,6 +204,14 @@ class CEMTD3(OffPolicyAlgorithm):
         bf16 support, ``"medium"`` lets oneDNN compute the float32 matmuls in bf16 (inputs rounded to bf16,
         float32 accumulation and outputs), so weights, activations and Adam stay float32 without any cast in
         Python
+    :param flush_denormal: whether subnormal floats are flushed to zero during the gradient steps
+        (``torch.set_flush_denormal``; restored after them). CEM-RL gives every improved actor a fresh Adam
+        for ``steps`` updates: the first moments of weights whose gradient has become exactly zero (units
+        whose ReLU died) decay geometrically and spend their last ~150 updates as subnormals, which this CPU
+        handles slowly in every Adam step (see README, "Training speed"). Flushing changes only values below
+        ~1.2e-38, whose contribution to an update is far below float32 resolution. It acts on the calling
+        thread only: with more than one torch thread, the other threads' share of an op is not flushed.
+        ``False`` leaves torch's setting as it is
     :param policy_delay: TD3's delayed policy updates, adapted to CEM-RL's separate critic and actor phases:
         each improved actor gets ``1 / policy_delay`` of the actor updates its budget gives
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy
@@ -257,6 +269,7 @@ class CEMTD3(OffPolicyAlgorithm):
         gradient_schedule: str = "sequential",
         update_dtype: str = "float32",
         matmul_precision: str = "highest",
+        flush_denormal: bool = True,
         policy_delay: int = 1,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
@@ -291,6 +304,7 @@ class CEMTD3(OffPolicyAlgorithm):
             gradient_schedule=gradient_schedule,
             update_dtype=update_dtype,
             matmul_precision=matmul_precision,
+            flush_denormal=flush_denormal,
         )
         super().__init__(
             policy,
@@ -332,6 +346,7 @@ class CEMTD3(OffPolicyAlgorithm):
         self.gradient_schedule = gradient_schedule
         self.update_dtype = update_dtype
         self.matmul_precision = matmul_precision
+        self.flush_denormal = bool(flush_denormal)
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -529,7 +544,7 @@ class CEMTD3(OffPolicyAlgorithm):
         self._update_learning_rate([self.critic.optimizer])
         critic_losses: list[float] = []
         actor_losses: list[float] = []
-        with float32_matmul_precision(self.matmul_precision):
+        with float32_matmul_precision(self.matmul_precision), flush_denormals(self.flush_denormal):
             if self._batched_phase is not None:
                 critic_losses, actor_losses = self._improve_together(population, n_critic, n_actor)
             for index in range(self.n_grad if self._batched_phase is None else 0):

@@ -560,6 +560,7 @@ def test_gradient_elite_count_matches_the_elites_tell_keeps(fitness, expected):
         ({"n_eval_episodes": 2.0}, r"n_eval_episodes must be an integer >= 1, got 2.0"),
         ({"gradient_budget": "both"}, "gradient_budget"),
         ({"learning_starts": -1}, "learning_starts"),
+        ({"flush_denormal": "yes"}, r"flush_denormal must be True or False, got 'yes'"),
     ],
 )
 def test_invalid_arguments_raise_value_error_naming_them(kwargs, message):

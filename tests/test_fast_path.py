@@ -20,6 +20,9 @@ from torch.nn import functional as F
 
 from sb3_cem import CEMTD3
 from sb3_cem.batched import MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
+from sb3_cem.precision import denormals_flushed
+
+CPU_CAN_FLUSH = th.set_flush_denormal(False)  # whether this CPU has flush-to-zero flags (left off)
 
 
 def assert_close_state_dicts(first: dict, second: dict, keys: list[str], atol: float) -> None:
@@ -130,19 +133,20 @@ def cpu_rounds_float32_matmuls_to_bf16_at_medium_precision() -> bool:
 
 
 @pytest.mark.parametrize("schedule, method", [("sequential", "_train_individual"), ("batched", "_improve_together")])
-def test_matmul_precision_is_in_effect_during_gradient_steps_only(schedule, method, monkeypatch):
-    model = make_model(CEMTD3, gradient_schedule=schedule, matmul_precision="medium")
+@pytest.mark.parametrize("flush_denormal", [True, False])
+def test_matmul_precision_and_flushing_are_in_effect_during_gradient_steps_only(schedule, method, flush_denormal, monkeypatch):
+    model = make_model(CEMTD3, gradient_schedule=schedule, matmul_precision="medium", flush_denormal=flush_denormal)
     seen = []
     original = getattr(model, method)
 
     def spy(*args, **kwargs):
-        seen.append(th.get_float32_matmul_precision())
+        seen.append((th.get_float32_matmul_precision(), denormals_flushed()))
         return original(*args, **kwargs)
 
     monkeypatch.setattr(model, method, spy)
     model.learn(3 * GENERATION_STEPS)
-    assert seen and set(seen) == {"medium"}
-    assert th.get_float32_matmul_precision() == "highest"
+    assert seen and set(seen) == {("medium", flush_denormal and CPU_CAN_FLUSH)}
+    assert (th.get_float32_matmul_precision(), denormals_flushed()) == ("highest", False)
 
     def fail(*args, **kwargs):
         raise RuntimeError("gradient step failed")
@@ -150,7 +154,7 @@ def test_matmul_precision_is_in_effect_during_gradient_steps_only(schedule, meth
     monkeypatch.setattr(model, method, fail)
     with pytest.raises(RuntimeError, match="gradient step failed"):
         model.learn(GENERATION_STEPS, reset_num_timesteps=False)
-    assert th.get_float32_matmul_precision() == "highest"
+    assert (th.get_float32_matmul_precision(), denormals_flushed()) == ("highest", False)
 
 
 @pytest.mark.skipif(
@@ -164,11 +168,14 @@ def test_medium_matmul_precision_rounds_the_updates_like_bf16():
 
 
 def test_batched_model_saves_and_loads_with_its_schedule(tmp_path):
-    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16", matmul_precision="medium")
+    model = make_model(
+        CEMTD3, gradient_schedule="batched", update_dtype="bfloat16", matmul_precision="medium", flush_denormal=False
+    )
     model.learn(3 * GENERATION_STEPS)
     model.save(tmp_path / "model.zip")
     loaded = CEMTD3.load(tmp_path / "model.zip", env=gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS))
-    assert (loaded.gradient_schedule, loaded.update_dtype, loaded.matmul_precision) == ("batched", "bfloat16", "medium")
+    settings = (loaded.gradient_schedule, loaded.update_dtype, loaded.matmul_precision, loaded.flush_denormal)
+    assert settings == ("batched", "bfloat16", "medium", False)
     for key, value in model.critic.optimizer.state_dict()["state"].items():
         assert th.equal(value["exp_avg_sq"], loaded.critic.optimizer.state_dict()["state"][key]["exp_avg_sq"])
     loaded.learn(GENERATION_STEPS, reset_num_timesteps=False)

@@ -33,9 +33,17 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     algorithms = report["algorithms"]
-    suffixes = ("", "_batched", "_batched_bf16", "_sequential_medium", "_batched_medium")
+    suffixes = (
+        "",
+        "_batched",
+        "_batched_bf16",
+        "_sequential_medium",
+        "_batched_medium",
+        "_sequential_no_flush",
+        "_batched_bf16_no_flush",
+    )
     cem_columns = {f"{algo}{suffix}" for algo in ("cem_td3", "cem_ddpg") for suffix in suffixes}
-    assert set(algorithms) == {"td3", "ddpg", "td3_medium"} | cem_columns
+    assert set(algorithms) == {"td3", "ddpg", "td3_flush", "td3_medium"} | cem_columns
     for name, summary in algorithms.items():
         assert summary["env_steps_per_s"] > 0 and summary["updates_per_s"] > 0, name
         assert 0 < summary["update_gflops"] and 0 < summary["fraction_of_matmul_peak"] < 1, name
@@ -54,9 +62,11 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     assert report["matmul_peak_gflops_bf16_256x400x300"] == statistics.median(samples["bf16"])
     ratio = algorithms["cem_td3"]["env_steps_per_s"] / algorithms["td3"]["env_steps_per_s"]
     assert report["ratios"]["cem_td3/td3"] == ratio
-    against_sb3 = {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns | {"td3_medium"}}
+    against_sb3 = {f"{name}/{'td3' if 'td3' in name else 'ddpg'}" for name in cem_columns | {"td3_flush", "td3_medium"}}
     against_td3_medium = {f"cem_td3{suffix}/td3_medium" for suffix in ("_sequential_medium", "_batched_medium")}
-    assert set(report["ratios"]) == against_sb3 | against_td3_medium
+    # CEM-TD3's flushing columns also against TD3 with subnormals flushed; the _no_flush ones only against td3.
+    against_td3_flush = {f"cem_td3{suffix}/td3_flush" for suffix in ("", "_batched", "_batched_bf16")}
+    assert set(report["ratios"]) == against_sb3 | against_td3_medium | against_td3_flush
     flops = report["flops_per_update"]
     assert flops["2_critics"]["critic"] > flops["1_critics"]["critic"] > 0
     assert flops["2_critics"]["actor"] > 0 and flops["1_critics"]["actor"] > 0
@@ -99,7 +109,7 @@ def test_throughput_medium_variants_add_a_td3_column_under_the_same_precision(tm
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "throughput.json").read_text())
     medium_columns = {f"{algo}_{variant}" for algo in ("cem_td3", "cem_ddpg") for variant in variants.split(",")}
-    assert set(report["algorithms"]) == {"td3", "ddpg", "td3_medium"} | medium_columns
+    assert set(report["algorithms"]) == {"td3", "ddpg", "td3_flush", "td3_medium"} | medium_columns
     assert report["algorithms"]["td3_medium"]["updates_per_env_step"] == 1.5
     speed = {name: summary["env_steps_per_s"] for name, summary in report["algorithms"].items()}
     assert report["ratios"]["td3_medium/td3"] == speed["td3_medium"] / speed["td3"]
