@@ -10,8 +10,8 @@ the gradient steps.
 For each variant below, the same model (same seed) is trained twice on QuadrupedFlat-v0, with
 ``flush_denormal=False`` and ``True``, interleaved (off, on, off, on, ... over ``--repeats``). Reported: the
 seconds spent in the gradient steps (median over repeats), their ratio, whether both runs end with bitwise
-equal policies and CEM states, and the fraction of subnormal entries in the actors' Adam first moments at the
-end of each gradient phase (the largest over the run).
+equal policies and CEM states, and the fraction of subnormal entries in the actors' Adam first moments (all
+improved actors pooled) at the end of each gradient phase, the largest over the run.
 
     sequential    gradient_schedule="sequential" (the reference's), float32
     batched       gradient_schedule="batched", float32
@@ -47,12 +47,14 @@ VARIANTS = {
 SMALLEST_NORMAL = th.finfo(th.float32).tiny
 
 
-def subnormal_fraction(optimizer: th.optim.Optimizer) -> float:
+def subnormal_fraction(optimizers: list[th.optim.Optimizer]) -> float:
     """
-    :param optimizer: an Adam-like optimizer
-    :return: the fraction of its first-moment (``exp_avg``) entries that are subnormal
+    :param optimizers: Adam-like optimizers
+    :return: the fraction of all their first-moment (``exp_avg``) entries that are subnormal, pooled (so that the
+        sequential schedule's one optimizer per actor and the batched schedule's one over the stacked actors
+        give the same statistic)
     """
-    moments = [state["exp_avg"] for state in optimizer.state.values() if "exp_avg" in state]
+    moments = [state["exp_avg"] for opt in optimizers for state in opt.state.values() if "exp_avg" in state]
     if not moments:
         return 0.0
     subnormal = sum(int(((m != 0) & (m.abs() < SMALLEST_NORMAL)).sum()) for m in moments)
@@ -79,7 +81,7 @@ class GradientPhaseMeter:
             self.seconds += time.perf_counter() - start
             actors = [opt for opt in self._stepped.values() if opt is not model.critic.optimizer]
             if actors:
-                self.fractions.append(max(subnormal_fraction(opt) for opt in actors))
+                self.fractions.append(subnormal_fraction(actors))
             self._stepped.clear()
             return result
 
@@ -135,6 +137,10 @@ def bitwise_equal(first: dict[str, Any], second: dict[str, Any]) -> bool:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """
+    :param argv: command-line arguments (None: ``sys.argv[1:]``)
+    :return: the parsed arguments; bad values exit with status 2 and a one-line message
+    """
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), help="what to train")
     parser.add_argument("--steps", type=int, default=6000, help="env steps per run")
@@ -155,10 +161,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             parser.error(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
     if args.pop_size < 2:
         parser.error(f"--pop-size={args.pop_size} must be >= 2")
+    if not 0 <= args.learning_starts < args.steps:
+        parser.error(f"--learning-starts={args.learning_starts} must be in [0, --steps={args.steps}) to reach gradient steps")
     return args
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """
+    :param argv: command-line arguments (None: ``sys.argv[1:]``)
+    :return: what was measured (also written to ``--out``)
+    """
     args = parse_args(argv)
     th.set_num_threads(args.threads)
     summary = {}

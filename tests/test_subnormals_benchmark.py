@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch as th
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,11 +41,18 @@ def test_subnormal_fraction_counts_only_subnormal_first_moments():
     optimizer.step()
     tiny = th.finfo(th.float32).tiny
     optimizer.state[weight]["exp_avg"].copy_(th.tensor([tiny / 8, 0.0, tiny, -tiny / 2]))
-    assert subnormals.subnormal_fraction(optimizer) == 0.5
+    optimizer.state[weight]["exp_avg_sq"].fill_(tiny / 8)  # second moments are not counted
+    assert subnormals.subnormal_fraction([optimizer]) == 0.5
+    other = th.optim.Adam([th.zeros(4, requires_grad=True)])
+    other.param_groups[0]["params"][0].grad = th.ones(4)
+    other.step()  # four normal first moments: pooled with the first optimizer's, 2 of 8 are subnormal
+    assert subnormals.subnormal_fraction([optimizer, other]) == 0.25
 
 
-def test_subnormals_rejects_bad_arguments_with_exit_status_2():
-    result = subprocess.run(
-        [sys.executable, "benchmarks/subnormals.py", "--repeats", "0"], cwd=REPO, capture_output=True, text=True
-    )
-    assert result.returncode == 2 and "--repeats=0" in result.stderr
+@pytest.mark.parametrize(
+    "argument, message",
+    [(["--repeats", "0"], "--repeats=0"), (["--steps", "500", "--learning-starts", "500"], "--learning-starts=500")],
+)
+def test_subnormals_rejects_bad_arguments_with_exit_status_2(argument, message):
+    result = subprocess.run([sys.executable, "benchmarks/subnormals.py", *argument], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 2 and message in result.stderr
