@@ -22,7 +22,6 @@ improved actors pooled) at the end of each gradient phase, the largest over the 
 """
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -34,6 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from runs import write_json_atomically
 from torch.optim.optimizer import register_optimizer_step_post_hook
 
 import quadruped_env  # noqa: F401  (registers the ids)
@@ -218,10 +218,10 @@ def write_report(result: dict[str, Any], out: Path) -> None:
             f" {s['speedup']:8.2f} {s['bitwise_equal']!s:>13} {s['max_subnormal_fraction_no_flush']:21.1%}"
             f" {s['max_subnormal_fraction_flush']:18.1%}"
         )
-    for name, text in (("subnormals.json", json.dumps(result, indent=2) + "\n"), ("subnormals.txt", "\n".join(lines) + "\n")):
-        temporary = out / f"{name}.tmp"
-        temporary.write_text(text)
-        os.replace(temporary, out / name)
+    write_json_atomically(out / "subnormals.json", result)
+    temporary = out / "subnormals.txt.tmp"
+    temporary.write_text("\n".join(lines) + "\n")
+    os.replace(temporary, out / "subnormals.txt")
     print("\n".join(lines))
 
 
