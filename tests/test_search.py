@@ -1,6 +1,7 @@
 """Hyperparameter search: failed trials, heartbeat retries, two workers on SQLite and on PostgreSQL."""
 
 import math
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -119,6 +120,53 @@ def test_default_storage_is_an_sqlite_file_under_the_log_folder(tmp_path):
     assert url == f"sqlite:///{tmp_path / 'logs' / 'optuna.db'}"
     make_storage(url, FAST)
     assert (tmp_path / "logs" / "optuna.db").is_file()
+
+
+def open_storage_in_processes(url: str, n_processes: int) -> list[str]:
+    """
+    :param url: a storage URL none of the processes has opened yet
+    :param n_processes: how many processes open it at the same moment (after a barrier)
+    :return: "ok" or the error each process got
+    """
+    context = multiprocessing.get_context("fork")  # forked children skip re-importing rl-zoo3 and torch
+    barrier = context.Barrier(n_processes)
+    results = context.Queue()
+
+    def open_after_barrier() -> None:
+        barrier.wait()
+        try:
+            make_storage(url, FAST)
+            results.put("ok")
+        except Exception as err:  # reported to the parent, which asserts on it
+            results.put(f"{type(err).__name__}: {err}")
+
+    processes = [context.Process(target=open_after_barrier) for _ in range(n_processes)]
+    for process in processes:
+        process.start()
+    outcomes = [results.get(timeout=120) for _ in processes]
+    for process in processes:
+        process.join(timeout=30)
+    return outcomes
+
+
+def test_workers_opening_a_fresh_sqlite_storage_together_all_succeed(tmp_path):
+    # Without the retry in make_storage, 5 of 8 such rounds had a worker fail ("table ... already exists").
+    for round_number in range(10):
+        outcomes = open_storage_in_processes(f"sqlite:///{tmp_path / f'fresh{round_number}.db'}", 4)
+        assert outcomes == ["ok"] * 4, outcomes
+
+
+def test_workers_opening_a_fresh_postgresql_database_together_all_succeed(postgres_url):  # noqa: F811
+    admin = sqlalchemy.create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+    for round_number in range(4):
+        database = f"fresh_race_{round_number}"
+        with admin.connect() as connection:
+            connection.execute(sqlalchemy.text(f"DROP DATABASE IF EXISTS {database}"))
+            connection.execute(sqlalchemy.text(f"CREATE DATABASE {database}"))
+        url = sqlalchemy.engine.make_url(postgres_url).set(database=database).render_as_string(hide_password=False)
+        outcomes = open_storage_in_processes(url, 4)
+        assert outcomes == ["ok"] * 4, outcomes
+    admin.dispose()
 
 
 @pytest.mark.parametrize("url", ["not a url", "nosuchdialect://x/y", "postgresql://postgres@127.0.0.1:1/postgres"])
