@@ -8,7 +8,8 @@ here the actors' weights are stacked along a leading dimension and every layer i
 is the same. Also removed here: per-call replay sampling (one gather for many minibatches), critic weight
 gradients during the actor phase (the critic is frozen there), the actor target's soft updates during the
 actor phase (the reference's actor target is only read by the critic phase, which is over by then),
-``.item()`` per update and per-parameter soft updates (``torch._foreach_lerp_``).
+``.item()`` per update, per-parameter soft updates (``torch._foreach_lerp_``) and ``Optimizer.step``'s Python
+work around the fused Adam kernel (``adam_step.FusedAdamStep``).
 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
@@ -30,6 +31,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.td3.policies import Actor
 from torch import nn
 from torch.nn import functional as F
+
+from sb3_cem.adam_step import FusedAdamStep
 
 # Activations applied element by element: the same module works on stacked (P, B, n) inputs.
 ELEMENTWISE_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.LeakyReLU, nn.ELU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity)
@@ -304,6 +307,7 @@ class BatchedGradientPhase:
         :return: the critic losses (0-d tensors)
         """
         optimizer = self.critic.optimizer
+        optimizer_step = FusedAdamStep(optimizer)
         actor_weights = cast_weights([(w[0], b[0]) for w, b in self.actor_layout.unflatten(target_actor[None])], self.dtype)
         master, target_master = self._critic_params, self._critic_target_params
         low_precision = self.dtype != th.float32
@@ -346,7 +350,7 @@ class BatchedGradientPhase:
             else:
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-            optimizer.step()
+            optimizer_step()
             with th.no_grad():
                 # The reference soft-updates the critic target after every critic step.
                 th._foreach_lerp_(target_master, master, self.tau)
@@ -384,6 +388,7 @@ class BatchedGradientPhase:
         ]
         weights = list(zip(stacked[::2], stacked[1::2], strict=True))
         optimizer = optimizer_class(stacked, **optimizer_kwargs)
+        optimizer_step = FusedAdamStep(optimizer)
         # Frozen critic: no weight gradients are computed, only gradients with respect to the actions.
         critic_weights = [
             (w.detach().to(self.dtype), b.detach().to(self.dtype)) for w, b in module_weights(self.critic.q_networks[0])
@@ -399,7 +404,7 @@ class BatchedGradientPhase:
             optimizer.zero_grad(set_to_none=True)
             # Individuals do not share parameters: the gradient of the sum is each one's own gradient.
             loss.sum().backward()
-            optimizer.step()
+            optimizer_step()
             losses.append(loss.detach())
         with th.no_grad():
             return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
