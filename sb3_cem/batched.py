@@ -39,6 +39,9 @@ ELEMENTWISE_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.LeakyReLU, nn.ELU, nn.SiLU, nn.G
 BATCHED_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 Weights = list[tuple[th.Tensor, th.Tensor]]
+# The target actor is fixed during a critic phase: its actions for this many minibatches come from one forward
+# pass (one large matmul per layer instead of one per update).
+TARGET_ACTION_CHUNK = 32
 
 
 class MlpLayout:
@@ -293,6 +296,21 @@ class BatchedGradientPhase:
             for parts in ([parameters[index] for index in indices] for indices in self._q_network_indices)
         ]
 
+    def _target_actions(self, actor_weights: Weights, next_obs: th.Tensor) -> th.Tensor:
+        """
+        :param actor_weights: the target actor's weights in the compute dtype
+        :param next_obs: ``(n, B, obs_dim)`` next observations of ``n`` minibatches
+        :return: ``(n, B, action_dim)`` float32 target actions with TD3's clipped smoothing noise
+        """
+        n_batches, batch_size = next_obs.shape[:2]
+        flat = next_obs.reshape(n_batches * batch_size, -1).to(self.dtype)
+        next_actions = self.actor_layout.forward(actor_weights, flat).float().view(n_batches, batch_size, -1)
+        if self.target_policy_noise > 0:
+            noise = th.randn_like(next_actions) * self.target_policy_noise
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (next_actions + noise).clamp(-1, 1)
+        return next_actions
+
     def train_critic(
         self, target_actor: th.Tensor, n_updates: int, stream: MinibatchStream, remaining: int
     ) -> list[th.Tensor]:
@@ -325,19 +343,19 @@ class BatchedGradientPhase:
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
         losses = []
         for update in range(n_updates):
-            data = stream.take(1, remaining - update)
-            obs, actions, next_obs = data.observations[0], data.actions[0], data.next_observations[0]
+            if update % TARGET_ACTION_CHUNK == 0:
+                chunk = stream.take(min(TARGET_ACTION_CHUNK, n_updates - update), remaining - update)
+                with th.no_grad():
+                    chunk_next_actions = self._target_actions(actor_weights, chunk.next_observations)
+            index = update % TARGET_ACTION_CHUNK
+            obs, actions, next_obs = chunk.observations[index], chunk.actions[index], chunk.next_observations[index]
+            next_actions = chunk_next_actions[index]
             with th.no_grad():
-                next_actions = self.actor_layout.forward(actor_weights, next_obs.to(self.dtype)).float()
-                if self.target_policy_noise > 0:
-                    noise = th.randn_like(next_actions) * self.target_policy_noise
-                    noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                    next_actions = (next_actions + noise).clamp(-1, 1)
                 target_input = th.cat([next_obs, next_actions], dim=1).to(self.dtype)
                 next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
                 next_q = next_q.min(dim=1, keepdim=True).values
-                discounts = data.discounts[0] if data.discounts is not None else self.gamma
-                target_q = data.rewards[0] + (1 - data.dones[0]) * discounts * next_q
+                discounts = chunk.discounts[index] if chunk.discounts is not None else self.gamma
+                target_q = chunk.rewards[index] + (1 - chunk.dones[index]) * discounts * next_q
             current_input = th.cat([obs, actions], dim=1).to(self.dtype)
             loss = sum(F.mse_loss(self.critic_layout.forward(w, current_input).float(), target_q) for w in q_weights)
             assert isinstance(loss, th.Tensor)

@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_cem import CEMTD3
-from sb3_cem.batched import MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
+from sb3_cem.batched import TARGET_ACTION_CHUNK, MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
 from sb3_cem.precision import denormals_flushed
 
 CPU_CAN_FLUSH = th.set_flush_denormal(False)  # whether this CPU has flush-to-zero flags (left off)
@@ -103,18 +103,21 @@ def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, mi
             th._foreach_lerp_(list(critic_target.parameters()), list(critic.parameters()), model.tau)
 
 
-def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update():
+@pytest.mark.parametrize("n_updates", [4, TARGET_ACTION_CHUNK + 3])
+def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update(n_updates):
     # The batched phase keeps bf16 copies of the critic between updates; they must follow the float32 master
-    # weights (and the soft-updated target) after every step, or updates 2.. would use stale weights.
+    # weights (and the soft-updated target) after every step, or updates 2.. would use stale weights. Target
+    # actions are computed TARGET_ACTION_CHUNK minibatches at a time: across a chunk boundary too.
     model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
     reference = copy.deepcopy(model)
     target_actor = th.as_tensor(model.cem.mean, dtype=th.float32)
     th.manual_seed(5), np.random.seed(5)
-    losses = model._batched_phase.train_critic(target_actor, 4, MinibatchStream(model.replay_buffer, 16, None), 4)
+    stream = MinibatchStream(model.replay_buffer, 16, None)
+    losses = model._batched_phase.train_critic(target_actor, n_updates, stream, n_updates)
     th.manual_seed(5), np.random.seed(5)
-    minibatches = sample_minibatches(reference.replay_buffer, 4, 16, env=None)
+    minibatches = sample_minibatches(reference.replay_buffer, n_updates, 16, env=None)
     bfloat16_critic_updates_through_differentiable_casts(reference, target_actor, minibatches)
-    assert len(losses) == 4
+    assert len(losses) == n_updates
     for network in ("critic", "critic_target"):
         for mine, theirs in zip(getattr(model, network).parameters(), getattr(reference, network).parameters(), strict=True):
             th.testing.assert_close(mine, theirs, rtol=0, atol=1e-6)
