@@ -13,8 +13,8 @@ work around the fused Adam kernel (``adam_step.FusedAdamStep``).
 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
-weights are cast once per update (the critic's into bf16 copies kept between updates), or once per phase for
-the networks that do not change in it.
+the trained weights are kept as bf16 copies between updates (``ComputeCopies``), the networks that do not change
+in a phase are cast once per phase.
 """
 
 from collections.abc import Sequence
@@ -245,6 +245,44 @@ class MinibatchStream:
         return ReplayBufferSamples(*(None if f is None else f[start : self._next] for f in self._samples))
 
 
+class ComputeCopies:
+    """
+    Copies of float32 master tensors in a lower compute dtype, kept between updates. Gradients are taken with
+    respect to the copies and copied (cast) into float32 gradient buffers of the masters, and the copies are
+    refreshed from the masters after each optimizer step: one foreach copy each way per update. A
+    differentiable cast of every tensor in every update gives the same rounding and was measured slower (~10%
+    of a bf16 critic update, ~9% of the bf16 actor update: per-op overhead and a new float32 gradient
+    allocation per tensor and update).
+
+    :param masters: the float32 tensors
+    :param dtype: the compute dtype
+    :param trained: whether gradients are wanted (the copies require grad and each master gets a float32
+        ``.grad`` buffer, filled by ``gradients_to_masters``)
+    """
+
+    def __init__(self, masters: Sequence[th.Tensor], dtype: th.dtype, trained: bool):
+        self.masters = list(masters)
+        self.copies = [master.detach().to(dtype).requires_grad_(trained) for master in self.masters]
+        if trained:
+            for master in self.masters:
+                master.grad = th.empty_like(master)
+
+    def zero_grad(self) -> None:
+        """Drop the copies' gradients before a backward pass."""
+        for copy in self.copies:
+            copy.grad = None
+
+    def gradients_to_masters(self) -> None:
+        """Cast the copies' gradients into the masters' float32 ``.grad`` buffers."""
+        with th.no_grad():
+            th._foreach_copy_([master.grad for master in self.masters], [copy.grad for copy in self.copies])
+
+    def refresh(self) -> None:
+        """Cast the masters' current values into the copies (after an optimizer step or a soft update)."""
+        with th.no_grad():
+            th._foreach_copy_(self.copies, self.masters)
+
+
 class BatchedGradientPhase:
     """
     One generation's gradient steps for ``n_grad`` individuals: the shared critic's updates (one after
@@ -330,14 +368,8 @@ class BatchedGradientPhase:
         master, target_master = self._critic_params, self._critic_target_params
         low_precision = self.dtype != th.float32
         if low_precision:
-            # Compute copies kept between updates and refreshed with one foreach copy after each step: a
-            # differentiable cast per tensor and update (the actor phase's way) costs ~10% of a bf16 critic
-            # update in per-op overhead here, for the same rounding.
-            compute = [parameter.detach().to(self.dtype).requires_grad_(True) for parameter in master]
-            target_compute = [parameter.detach().to(self.dtype) for parameter in target_master]
-            master_grads = [th.empty_like(parameter) for parameter in master]
-            for parameter, grad in zip(master, master_grads, strict=True):
-                parameter.grad = grad
+            copies, target_copies = ComputeCopies(master, self.dtype, True), ComputeCopies(target_master, self.dtype, False)
+            compute, target_compute = copies.copies, target_copies.copies
         else:
             compute, target_compute = master, target_master
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
@@ -360,11 +392,9 @@ class BatchedGradientPhase:
             loss = sum(F.mse_loss(self.critic_layout.forward(w, current_input).float(), target_q) for w in q_weights)
             assert isinstance(loss, th.Tensor)
             if low_precision:
-                for tensor in compute:
-                    tensor.grad = None
+                copies.zero_grad()
                 loss.backward()
-                with th.no_grad():
-                    th._foreach_copy_(master_grads, [tensor.grad for tensor in compute])
+                copies.gradients_to_masters()
             else:
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -372,9 +402,9 @@ class BatchedGradientPhase:
             with th.no_grad():
                 # The reference soft-updates the critic target after every critic step.
                 th._foreach_lerp_(target_master, master, self.tau)
-                if low_precision:
-                    th._foreach_copy_(compute, master)
-                    th._foreach_copy_(target_compute, target_master)
+            if low_precision:
+                copies.refresh()
+                target_copies.refresh()
             losses.append(loss.detach())
         if low_precision:
             optimizer.zero_grad(set_to_none=True)  # no float32 gradient buffers left behind
@@ -396,15 +426,18 @@ class BatchedGradientPhase:
         :return: the trained ``(P, n_params)`` parameters and the per-update losses (``(P,)`` tensors)
         """
         n_individuals = len(individuals)
-        # One leaf tensor per stacked layer (not views of one flat tensor, whose backward would add every
-        # layer's gradient into a zero-filled full-size buffer), weights stored (P, in, out) so that neither
-        # the forward nor the bf16 -> fp32 cast of the weight gradient works on a transposed layout.
+        low_precision = self.dtype != th.float32
+        # One tensor per stacked layer (not views of one flat tensor, whose backward would add every layer's
+        # gradient into a zero-filled full-size buffer), weights stored (P, in, out) so that neither the
+        # forward nor the bf16 -> fp32 cast of the weight gradient works on a transposed layout.
         stacked = [
-            part.detach().clone(memory_format=th.contiguous_format).requires_grad_(True)
+            part.detach().clone(memory_format=th.contiguous_format).requires_grad_(not low_precision)
             for weight, bias in self.actor_layout.unflatten(individuals)
             for part in (weight.transpose(1, 2), bias)
         ]
-        weights = list(zip(stacked[::2], stacked[1::2], strict=True))
+        copies = ComputeCopies(stacked, self.dtype, True) if low_precision else None
+        compute = copies.copies if copies is not None else stacked
+        compute_weights = list(zip(compute[::2], compute[1::2], strict=True))
         optimizer = optimizer_class(stacked, **optimizer_kwargs)
         optimizer_step = FusedAdamStep(optimizer)
         # Frozen critic: no weight gradients are computed, only gradients with respect to the actions.
@@ -415,16 +448,24 @@ class BatchedGradientPhase:
         for update in range(n_updates):
             obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
             obs_compute = obs.to(self.dtype)
-            actions = self.actor_layout.stacked_forward(cast_weights(weights, self.dtype), obs_compute, transposed=True)
+            actions = self.actor_layout.stacked_forward(compute_weights, obs_compute, transposed=True)
             q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
             q_values = self.critic_layout.forward(critic_weights, q_input).view(n_individuals, -1).float()
             loss = -q_values.mean(dim=1)
-            optimizer.zero_grad(set_to_none=True)
+            if copies is not None:
+                copies.zero_grad()
+            else:
+                optimizer.zero_grad(set_to_none=True)
             # Individuals do not share parameters: the gradient of the sum is each one's own gradient.
             loss.sum().backward()
+            if copies is not None:
+                copies.gradients_to_masters()
             optimizer_step()
+            if copies is not None:
+                copies.refresh()
             losses.append(loss.detach())
         with th.no_grad():
+            weights = zip(stacked[::2], stacked[1::2], strict=True)
             return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
 
 

@@ -124,6 +124,48 @@ def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update(n_upd
     assert all(parameter.grad is None for parameter in model.critic.parameters())
 
 
+def bfloat16_actor_updates_through_differentiable_casts(model, individuals, minibatch_obs):
+    """The plain formulation of the batched bf16 actor update: every stacked weight cast inside autograd, each update."""
+    phase, bf16 = model._batched_phase, th.bfloat16
+    stacked = [
+        part.detach().clone(memory_format=th.contiguous_format).requires_grad_(True)
+        for weight, bias in phase.actor_layout.unflatten(individuals)
+        for part in (weight.transpose(1, 2), bias)
+    ]
+    weights = list(zip(stacked[::2], stacked[1::2], strict=True))
+    optimizer = th.optim.Adam(stacked, lr=1e-3, fused=True)
+    critic = cast_weights([(w.detach(), b.detach()) for w, b in module_weights(model.critic.q_networks[0])], bf16)
+    for obs in minibatch_obs:
+        actions = phase.actor_layout.stacked_forward(cast_weights(weights, bf16), obs.to(bf16), transposed=True)
+        q_input = th.cat([obs.to(bf16), actions], dim=2).view(-1, obs.shape[2] + actions.shape[2])
+        loss = -phase.critic_layout.forward(critic, q_input).view(len(individuals), -1).float().mean(dim=1)
+        optimizer.zero_grad()
+        loss.sum().backward()
+        optimizer.step()
+    with th.no_grad():
+        return phase.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights])
+
+
+def test_bfloat16_actor_phase_equals_casting_every_weight_in_every_update():
+    # The actor phase keeps bf16 copies of the stacked actors between updates: they must follow the float32
+    # master weights after every Adam step.
+    model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
+    individuals = th.as_tensor(np.stack([model.cem.mean, model.cem.mean * 0.5]), dtype=th.float32)
+    n_updates = 5
+    np.random.seed(7)
+    trained, losses = model._batched_phase.train_actors(
+        individuals, n_updates, MinibatchStream(model.replay_buffer, 16, None), th.optim.Adam, lr=1e-3, fused=True
+    )
+    np.random.seed(7)
+    obs = sample_minibatches(model.replay_buffer, n_updates * len(individuals), 16, env=None).observations
+    reference = bfloat16_actor_updates_through_differentiable_casts(
+        model, individuals, obs.view(n_updates, len(individuals), 16, -1)
+    )
+    assert len(losses) == n_updates
+    assert not th.equal(trained, individuals)
+    th.testing.assert_close(trained, reference, rtol=0, atol=1e-6)
+
+
 def cpu_rounds_float32_matmuls_to_bf16_at_medium_precision() -> bool:
     a = th.randn(64, 64, generator=th.Generator().manual_seed(0))
     exact = a @ a
