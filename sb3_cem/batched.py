@@ -40,8 +40,8 @@ BATCHED_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 Weights = list[tuple[th.Tensor, th.Tensor]]
 # The target actor is fixed during a critic phase: its actions for this many minibatches come from one forward
-# pass (one large matmul per layer instead of one per update).
-TARGET_ACTION_CHUNK = 32
+# pass (one large matmul per layer instead of one per update), and the inputs are concatenated and cast at once.
+CRITIC_INPUT_CHUNK = 32
 
 
 class MlpLayout:
@@ -334,20 +334,28 @@ class BatchedGradientPhase:
             for parts in ([parameters[index] for index in indices] for indices in self._q_network_indices)
         ]
 
-    def _target_actions(self, actor_weights: Weights, next_obs: th.Tensor) -> th.Tensor:
+    @th.no_grad()
+    def _critic_inputs(self, actor_weights: Weights, data: ReplayBufferSamples) -> tuple[th.Tensor, ...]:
         """
+        Everything of a chunk of critic updates that does not depend on the critic.
+
         :param actor_weights: the target actor's weights in the compute dtype
-        :param next_obs: ``(n, B, obs_dim)`` next observations of ``n`` minibatches
-        :return: ``(n, B, action_dim)`` float32 target actions with TD3's clipped smoothing noise
+        :param data: ``n`` minibatches, fields ``(n, B, ...)``
+        :return: the critic's inputs ``(n, B, obs_dim + action_dim)`` and the target critic's (with target
+            actions from TD3's clipped smoothing noise), both in the compute dtype, the rewards and
+            ``(1 - done) * discount``, ``(n, B, 1)`` float32
         """
-        n_batches, batch_size = next_obs.shape[:2]
-        flat = next_obs.reshape(n_batches * batch_size, -1).to(self.dtype)
+        n_batches, batch_size = data.next_observations.shape[:2]
+        flat = data.next_observations.reshape(n_batches * batch_size, -1).to(self.dtype)
         next_actions = self.actor_layout.forward(actor_weights, flat).float().view(n_batches, batch_size, -1)
         if self.target_policy_noise > 0:
             noise = th.randn_like(next_actions) * self.target_policy_noise
             noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
             next_actions = (next_actions + noise).clamp(-1, 1)
-        return next_actions
+        inputs = th.cat([data.observations, data.actions], dim=2).to(self.dtype)
+        target_inputs = th.cat([data.next_observations, next_actions], dim=2).to(self.dtype)
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        return inputs, target_inputs, data.rewards, (1 - data.dones) * discounts
 
     def train_critic(
         self, target_actor: th.Tensor, n_updates: int, stream: MinibatchStream, remaining: int
@@ -375,21 +383,16 @@ class BatchedGradientPhase:
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
         losses = []
         for update in range(n_updates):
-            if update % TARGET_ACTION_CHUNK == 0:
-                chunk = stream.take(min(TARGET_ACTION_CHUNK, n_updates - update), remaining - update)
-                with th.no_grad():
-                    chunk_next_actions = self._target_actions(actor_weights, chunk.next_observations)
-            index = update % TARGET_ACTION_CHUNK
-            obs, actions, next_obs = chunk.observations[index], chunk.actions[index], chunk.next_observations[index]
-            next_actions = chunk_next_actions[index]
+            if update % CRITIC_INPUT_CHUNK == 0:
+                chunk = stream.take(min(CRITIC_INPUT_CHUNK, n_updates - update), remaining - update)
+                inputs, target_inputs, rewards, not_done_discounts = self._critic_inputs(actor_weights, chunk)
+            index = update % CRITIC_INPUT_CHUNK
             with th.no_grad():
-                target_input = th.cat([next_obs, next_actions], dim=1).to(self.dtype)
+                target_input = target_inputs[index]
                 next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
                 next_q = next_q.min(dim=1, keepdim=True).values
-                discounts = chunk.discounts[index] if chunk.discounts is not None else self.gamma
-                target_q = chunk.rewards[index] + (1 - chunk.dones[index]) * discounts * next_q
-            current_input = th.cat([obs, actions], dim=1).to(self.dtype)
-            loss = sum(F.mse_loss(self.critic_layout.forward(w, current_input).float(), target_q) for w in q_weights)
+                target_q = rewards[index] + not_done_discounts[index] * next_q
+            loss = sum(F.mse_loss(self.critic_layout.forward(w, inputs[index]).float(), target_q) for w in q_weights)
             assert isinstance(loss, th.Tensor)
             if low_precision:
                 copies.zero_grad()

@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_cem import CEMTD3
-from sb3_cem.batched import TARGET_ACTION_CHUNK, MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
+from sb3_cem.batched import CRITIC_INPUT_CHUNK, MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
 from sb3_cem.precision import denormals_flushed
 
 CPU_CAN_FLUSH = th.set_flush_denormal(False)  # whether this CPU has flush-to-zero flags (left off)
@@ -103,11 +103,11 @@ def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, mi
             th._foreach_lerp_(list(critic_target.parameters()), list(critic.parameters()), model.tau)
 
 
-@pytest.mark.parametrize("n_updates", [4, TARGET_ACTION_CHUNK + 3])
+@pytest.mark.parametrize("n_updates", [4, CRITIC_INPUT_CHUNK + 3])
 def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update(n_updates):
     # The batched phase keeps bf16 copies of the critic between updates; they must follow the float32 master
     # weights (and the soft-updated target) after every step, or updates 2.. would use stale weights. Target
-    # actions are computed TARGET_ACTION_CHUNK minibatches at a time: across a chunk boundary too.
+    # actions are computed CRITIC_INPUT_CHUNK minibatches at a time: across a chunk boundary too.
     model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
     reference = copy.deepcopy(model)
     target_actor = th.as_tensor(model.cem.mean, dtype=th.float32)
