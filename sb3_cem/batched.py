@@ -194,7 +194,9 @@ def batched_actor_layout(actor: Actor, critic: ContinuousCritic, observation_spa
     return MlpLayout(actor.mu)
 
 
-def sample_minibatches(buffer: ReplayBuffer, n_batches: int, batch_size: int, env: VecNormalize | None) -> ReplayBufferSamples:
+def sample_minibatches(
+    buffer: ReplayBuffer, n_batches: int, batch_size: int, env: VecNormalize | None, observations_only: bool = False
+) -> ReplayBufferSamples:
     """
     ``n_batches`` replay minibatches with one gather and one tensor conversion per field instead of one per
     minibatch. The indices are drawn from numpy's global generator in the order ``n_batches`` calls of SB3's
@@ -204,26 +206,43 @@ def sample_minibatches(buffer: ReplayBuffer, n_batches: int, batch_size: int, en
     :param n_batches: number of minibatches
     :param batch_size: size of each
     :param env: VecNormalize to normalise observations and rewards with, if any
+    :param observations_only: gather only the observations (the actor phase needs nothing else); the other
+        fields are None
     :return: fields shaped ``(n_batches, batch_size, ...)``; ``discounts`` is None unless the buffer gives it
     """
     if type(buffer) is not ReplayBuffer or buffer.optimize_memory_usage:
         samples = [buffer.sample(batch_size, env=env) for _ in range(n_batches)]
         return ReplayBufferSamples(*(None if field[0] is None else th.stack(field) for field in zip(*samples, strict=True)))
     upper_bound = buffer.buffer_size if buffer.full else buffer.pos
-    batch_inds = np.empty((n_batches, batch_size), dtype=np.int64)
-    env_inds = np.empty((n_batches, batch_size), dtype=np.int64)
-    for index in range(n_batches):
-        batch_inds[index] = np.random.randint(0, upper_bound, size=batch_size)
-        env_inds[index] = np.random.randint(0, high=buffer.n_envs, size=batch_size)
-    dones = buffer.dones[batch_inds, env_inds] * (1 - buffer.timeouts[batch_inds, env_inds])
+    if buffer.n_envs == 1:
+        # SB3 draws the env indices from range(1), which takes nothing from numpy's legacy generator: all batch
+        # indices come from one call, the same numbers (tested). The per-minibatch loop took ~4 of the ~9 ms
+        # of gathering 255 minibatches of 100.
+        batch_inds = np.random.randint(0, upper_bound, size=(n_batches, batch_size))
+        env_inds = np.zeros_like(batch_inds)
+    else:
+        batch_inds = np.empty((n_batches, batch_size), dtype=np.int64)
+        env_inds = np.empty((n_batches, batch_size), dtype=np.int64)
+        for index in range(n_batches):
+            batch_inds[index] = np.random.randint(0, upper_bound, size=batch_size)
+            env_inds[index] = np.random.randint(0, high=buffer.n_envs, size=batch_size)
+    rows = (batch_inds * buffer.n_envs + env_inds).ravel()
+
+    def gather(array: np.ndarray) -> np.ndarray:
+        # One flat take over (buffer_size * n_envs) rows: ~3x faster than indexing with two index arrays.
+        return np.take(array.reshape(-1, *array.shape[2:]), rows, axis=0).reshape(n_batches, batch_size, *array.shape[2:])
+
+    observations = buffer._normalize_obs(gather(buffer.observations), env)
+    if observations_only:
+        return ReplayBufferSamples(th.as_tensor(observations, dtype=th.float32, device=buffer.device), None, None, None, None)  # type: ignore[arg-type]
     fields = (
-        buffer._normalize_obs(buffer.observations[batch_inds, env_inds], env),
-        buffer.actions[batch_inds, env_inds],
-        buffer._normalize_obs(buffer.next_observations[batch_inds, env_inds], env),
-        dones[..., None],
-        buffer._normalize_reward(buffer.rewards[batch_inds, env_inds][..., None], env),
+        observations,
+        gather(buffer.actions),
+        buffer._normalize_obs(gather(buffer.next_observations), env),
+        (gather(buffer.dones) * (1 - gather(buffer.timeouts)))[..., None],
+        buffer._normalize_reward(gather(buffer.rewards)[..., None], env),
     )
-    # Fancy indexing already copied: wrap the arrays without another copy.
+    # np.take already copied: wrap the arrays without another copy.
     return ReplayBufferSamples(*(th.as_tensor(field, dtype=th.float32, device=buffer.device) for field in fields))
 
 
@@ -235,10 +254,19 @@ class MinibatchStream:
     :param batch_size: minibatch size
     :param env: VecNormalize of the training env, if any
     :param chunk: minibatches gathered at once
+    :param observations_only: hand out only the observations (see ``sample_minibatches``)
     """
 
-    def __init__(self, buffer: ReplayBuffer, batch_size: int, env: VecNormalize | None, chunk: int = 256):
+    def __init__(
+        self,
+        buffer: ReplayBuffer,
+        batch_size: int,
+        env: VecNormalize | None,
+        chunk: int = 256,
+        observations_only: bool = False,
+    ):
         self.buffer, self.batch_size, self.env, self.chunk = buffer, batch_size, env, chunk
+        self.observations_only = observations_only
         self._samples: ReplayBufferSamples | None = None
         self._next = self._available = 0
 
@@ -251,7 +279,7 @@ class MinibatchStream:
         """
         if self._next + n_batches > self._available:
             size = max(n_batches, min(self.chunk // n_batches * n_batches, remaining))
-            self._samples = sample_minibatches(self.buffer, size, self.batch_size, self.env)
+            self._samples = sample_minibatches(self.buffer, size, self.batch_size, self.env, self.observations_only)
             self._next, self._available = 0, size
         assert self._samples is not None
         start, self._next = self._next, self._next + n_batches

@@ -576,7 +576,7 @@ class CEMTD3(OffPolicyAlgorithm):
         for index in range(self.n_grad):
             remaining = (self.n_grad - index) * n_critic
             critic_losses += phase.train_critic(individuals[index], n_critic, stream, remaining)
-        stream = MinibatchStream(self.replay_buffer, self.batch_size, self._vec_normalize_env)
+        stream = MinibatchStream(self.replay_buffer, self.batch_size, self._vec_normalize_env, observations_only=True)
         trained, actor_losses = phase.train_actors(
             individuals,
             n_actor,

@@ -227,18 +227,28 @@ def test_batched_model_saves_and_loads_with_its_schedule(tmp_path):
     assert loaded.cem.generation == 4
 
 
-def test_sampling_many_minibatches_at_once_gives_sb3s_minibatches():
-    buffer = ReplayBuffer(50, gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (2,)), n_envs=2)
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_sampling_many_minibatches_at_once_gives_sb3s_minibatches(n_envs):
+    buffer = ReplayBuffer(50, gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (2,)), n_envs=n_envs)
     for step in range(30):
-        obs = np.full((2, 3), step, dtype=np.float32)
-        buffer.add(obs, obs + 0.5, np.ones((2, 2)) * step, np.array([step, -step]), np.array([step % 7 == 0] * 2), [{}, {}])
+        obs = np.arange(n_envs * 3, dtype=np.float32).reshape(n_envs, 3) + 10 * step
+        infos = [{"TimeLimit.truncated": step % 5 == 0}] * n_envs
+        buffer.add(
+            obs, obs + 0.5, np.ones((n_envs, 2)) * step, np.arange(n_envs) - step, np.array([step % 7 == 0] * n_envs), infos
+        )
     np.random.seed(3)
     expected = [buffer.sample(8) for _ in range(5)]
+    after_sb3 = np.random.rand()
     np.random.seed(3)
     batches = sample_minibatches(buffer, 5, 8, env=None)
+    assert np.random.rand() == after_sb3  # the global generator is left where SB3 leaves it
     for index, sample in enumerate(expected):
         for field in ("observations", "actions", "next_observations", "dones", "rewards"):
             assert th.equal(getattr(batches, field)[index], getattr(sample, field)), field
+    np.random.seed(3)
+    observations = sample_minibatches(buffer, 5, 8, env=None, observations_only=True)
+    assert th.equal(observations.observations, batches.observations)
+    assert observations.actions is None and observations.next_observations is None and observations.rewards is None
 
 
 def test_mlp_layout_round_trips_flat_parameters_and_matches_the_module():
