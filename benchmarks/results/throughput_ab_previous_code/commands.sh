@@ -1,0 +1,10 @@
+#!/bin/bash
+# A B A B (2026-12-15): the key rows of the throughput benchmark with the previous sitting's code (commit 5eb999b,
+# checked out with `git worktree add /work/old 5eb999b`) and the current tree (/work/main), one after the other.
+# The same venv for both; PYTHONPATH puts the old checkout's sb3_cem ahead of the editable install.
+. /work/venv/bin/activate
+for i in 1 2; do
+  (cd /work/old && PYTHONPATH=/work/old python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --variants batched_bf16 --out /work/logs/ab_old$i)
+  (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --variants batched_bf16 --out /work/logs/ab_new$i)
+done
+# results copied to old1/ new1/ old2/ new2/ beside this file
