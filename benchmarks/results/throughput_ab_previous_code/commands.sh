@@ -8,3 +8,7 @@ for i in 1 2; do
   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --variants batched_bf16 --out /work/logs/ab_new$i)
 done
 # results copied to old1/ new1/ old2/ new2/ beside this file
+
+# then one more pair with 9 rounds each (current first), results in rounds9_new1/ and rounds9_old1/:
+#   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/ab9_new1)
+#   (cd /work/old && PYTHONPATH=/work/old python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/ab9_old1)
