@@ -6,8 +6,8 @@ A fused Adam step without ``Optimizer.step``'s per-call Python work, for the bat
 runs hooks, profiler annotations, per-parameter state lookups and a regrouping of the tensors by device and
 dtype, every call. With the small networks of CEM-RL that wrapper is a measurable share of an update: calling
 the two kernels directly took the batched bf16 critic update from 3.54 to 3.20 ms and the 5 actors' update from
-5.66 to 5.44 ms (medians of 30 interleaved blocks, QuadrupedFlat-v0, 400-300, one thread), with bitwise the
-same parameters and Adam state.
+5.66 to 5.44 ms (ad-hoc A/B, medians of 30 interleaved blocks, QuadrupedFlat-v0, 400-300, one thread; issue 6
+notes), with bitwise the same parameters and Adam state.
 """
 
 import torch as th

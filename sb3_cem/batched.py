@@ -60,6 +60,11 @@ class MlpLayout:
             if isinstance(module, nn.Linear) and module.bias is not None:
                 self.steps.append((module.out_features, module.in_features))
                 offset += module.weight.numel() + module.bias.numel()
+            elif type(module) is nn.ReLU and self.steps and isinstance(self.steps[-1], tuple):
+                # In place on the linear layer's fresh output (which autograd did not save: a linear layer saves
+                # its input): same values and gradients, no new tensor (bf16 at 500 x 400, one thread, ad hoc:
+                # 40 us in place, 83 us out of place).
+                self.steps.append(nn.ReLU(inplace=True))
             elif isinstance(module, ELEMENTWISE_ACTIVATIONS):
                 self.steps.append(module)
             else:
@@ -95,7 +100,7 @@ class MlpLayout:
                 x = th.baddbmm(bias.unsqueeze(1), x, weight if transposed else weight.transpose(1, 2))
                 layer += 1
             else:
-                x = apply_activation(step, x)
+                x = step(x)
         return x
 
     def flatten(self, weights: Weights) -> th.Tensor:
@@ -117,21 +122,8 @@ class MlpLayout:
                 x = F.linear(x, *weights[layer])
                 layer += 1
             else:
-                x = apply_activation(step, x)
+                x = step(x)
         return x
-
-
-def apply_activation(activation: nn.Module, x: th.Tensor) -> th.Tensor:
-    """
-    :param activation: an element-wise activation module
-    :param x: the output of a linear layer (a fresh tensor that autograd did not save: linear layers save
-        their inputs)
-    :return: ``activation(x)``; ReLU in place, which writes no new tensor (bf16 ReLU at 500 x 400, one thread:
-        40 us in place, 83 us out of place) and gives the same values and gradients
-    """
-    if type(activation) is nn.ReLU:
-        return th.relu_(x)
-    return activation(x)
 
 
 def module_weights(net: nn.Sequential) -> Weights:
