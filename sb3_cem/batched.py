@@ -8,8 +8,9 @@ here the actors' weights are stacked along a leading dimension and every layer i
 is the same. Also removed here: per-call replay sampling (one gather for many minibatches), critic weight
 gradients during the actor phase (the critic is frozen there), the actor target's soft updates during the
 actor phase (the reference's actor target is only read by the critic phase, which is over by then),
-``.item()`` per update, per-parameter soft updates (``torch._foreach_lerp_``) and ``Optimizer.step``'s Python
-work around the fused Adam kernel (``adam_step.FusedAdamStep``).
+``.item()`` per update, per-parameter soft updates (``torch._foreach_lerp_``), ``Optimizer.step``'s Python
+work around the fused Adam kernel (``adam_step.FusedAdamStep``) and autograd: the MLPs' gradients are computed by
+``MlpLayout.backward`` with the kernels autograd would call, in the same layouts (bitwise the same gradients, tested).
 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
@@ -17,6 +18,7 @@ the trained weights are kept as bf16 copies between updates (``ComputeCopies``),
 in a phase are cast once per phase.
 """
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,6 +39,15 @@ from sb3_cem.adam_step import FusedAdamStep
 # Activations applied element by element: the same module works on stacked (P, B, n) inputs.
 ELEMENTWISE_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.LeakyReLU, nn.ELU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity)
 BATCHED_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
+# Activations whose backward reads their output, with the kernel autograd calls for it; any other activation keeps
+# its input for a backward through autograd.
+OUTPUT_BACKWARDS = {
+    nn.ReLU: lambda grad, output: th.ops.aten.threshold_backward(grad, output, 0),
+    nn.Tanh: th.ops.aten.tanh_backward,
+    nn.Sigmoid: th.ops.aten.sigmoid_backward,
+    nn.Identity: lambda grad, output: grad,
+}
+MEAN_REDUCTION = 1  # torch's enum for reduction="mean" (torch.nn._reduction.get_enum)
 
 Weights = list[tuple[th.Tensor, th.Tensor]]
 # The target actor is fixed during a critic phase: its actions for this many minibatches come from one forward
@@ -66,6 +77,9 @@ class MlpLayout:
                 # 40 us in place, 83 us out of place).
                 self.steps.append(nn.ReLU(inplace=True))
             elif isinstance(module, ELEMENTWISE_ACTIVATIONS):
+                if getattr(module, "inplace", False) and type(module) not in OUTPUT_BACKWARDS:
+                    module = copy.copy(module)  # its backward needs its input: keep it
+                    module.inplace = False
                 self.steps.append(module)
             else:
                 raise ValueError(f"gradient_schedule='batched' needs an MLP of Linear layers and activations, got {module}")
@@ -124,6 +138,96 @@ class MlpLayout:
             else:
                 x = step(x)
         return x
+
+    def forward_saving(self, weights: Weights, x: th.Tensor, stacked: bool = False) -> tuple[th.Tensor, list[th.Tensor]]:
+        """
+        ``forward`` (or ``stacked_forward(transposed=True)``) outside autograd, keeping what ``backward`` reads.
+
+        :param weights: the weights, in the layout of ``forward`` or, when ``stacked``, stacked ``(P, in, out)``
+        :param x: ``(B, in)``, or ``(P, B, in)`` when ``stacked``
+        :param stacked: whether ``x`` and the weights are stacked
+        :return: the output and, per step, a linear layer's input or an activation's output (or input, for an
+            activation without an entry in ``OUTPUT_BACKWARDS``)
+        """
+        saved, layer = [], 0
+        for step in self.steps:
+            if isinstance(step, tuple):
+                saved.append(x)
+                weight, bias = weights[layer]
+                x = th.baddbmm(bias.unsqueeze(1), x, weight) if stacked else F.linear(x, weight, bias)
+                layer += 1
+            else:
+                inputs, x = x, step(x)
+                saved.append(x if type(step) in OUTPUT_BACKWARDS else inputs)
+        return x, saved
+
+    def backward(
+        self,
+        weights: Weights,
+        saved: list[th.Tensor],
+        grad: th.Tensor,
+        stacked: bool = False,
+        weight_grads: bool = True,
+        input_grad: bool = False,
+        input_features: slice | None = None,
+    ) -> tuple[list[th.Tensor], th.Tensor | None]:
+        """
+        The gradients of a ``forward_saving`` pass by hand, with the kernels and operand layouts autograd uses for
+        ``F.linear`` / ``torch.baddbmm`` and the activations: bitwise the same gradients (tested) without building
+        and walking autograd's graph (a bf16 forward and backward of two 400-300 critics on 100 samples, one
+        thread: 1.61 ms with autograd, 1.24 ms by hand; ad hoc, issue 6 notes).
+
+        :param weights: the weights given to ``forward_saving``
+        :param saved: what it kept
+        :param grad: the gradient of the output
+        :param stacked: as given to ``forward_saving``
+        :param weight_grads: whether the weights' and biases' gradients are wanted
+        :param input_grad: whether the input's gradient is wanted
+        :param input_features: the input features (last dimension) whose gradient is wanted, all when None: the
+            first layer then multiplies by only those columns of its weight (each column of a matmul's result
+            depends on its own column only: the same values, tested)
+        :return: the gradients ``[weight, bias, weight, bias, ...]`` in the order of the layers (empty without
+            ``weight_grads``), and the input's gradient (None without ``input_grad``)
+        """
+        grads: list[th.Tensor] = []
+        layer = len(weights)
+        for index in range(len(self.steps) - 1, -1, -1):
+            step, kept = self.steps[index], saved[index]
+            if isinstance(step, tuple):
+                layer -= 1
+                weight = weights[layer][0]
+                if weight_grads:
+                    if stacked:
+                        grads += [grad.sum(1), th.bmm(kept.transpose(1, 2), grad)]
+                    else:
+                        grads += [grad.sum(0), th.mm(grad.t(), kept)]
+                if index == 0:
+                    if not input_grad:
+                        return grads[::-1], None
+                    if input_features is not None:
+                        weight = weight[:, input_features]  # the input dimension: (out, in) and (P, in, out) alike
+                        input_features = None
+                grad = th.bmm(grad, weight.transpose(1, 2)) if stacked else th.mm(grad, weight)
+            else:
+                grad = activation_backward(step, grad, kept)
+        if not input_grad:
+            return grads[::-1], None
+        return grads[::-1], grad if input_features is None else grad[..., input_features]
+
+
+def activation_backward(activation: nn.Module, grad: th.Tensor, kept: th.Tensor) -> th.Tensor:
+    """
+    :param activation: an element-wise activation
+    :param grad: the gradient of its output
+    :param kept: its output (activations in ``OUTPUT_BACKWARDS``) or its input (any other)
+    :return: the gradient of its input
+    """
+    backward = OUTPUT_BACKWARDS.get(type(activation))
+    if backward is not None:
+        return backward(grad, kept)
+    with th.enable_grad():
+        inputs = kept.detach().requires_grad_(True)
+        return th.autograd.grad(activation(inputs), inputs, grad)[0]
 
 
 def module_weights(net: nn.Sequential) -> Weights:
@@ -280,40 +384,46 @@ class MinibatchStream:
 
 class ComputeCopies:
     """
-    Copies of float32 master tensors in a lower compute dtype, kept between updates. Gradients are taken with
-    respect to the copies and copied (cast) into float32 gradient buffers of the masters, and the copies are
-    refreshed from the masters after each optimizer step: one foreach copy each way per update. A
-    differentiable cast of every tensor in every update gives the same rounding and was measured slower (~10%
-    of a bf16 critic update, ~9% of the bf16 actor update: per-op overhead and a new float32 gradient
-    allocation per tensor and update).
+    Copies of float32 master tensors in a lower compute dtype, kept between updates. The gradients computed with
+    the copies are cast into float32 gradient buffers of the masters, and the copies are refreshed from the
+    masters after each optimizer step: one foreach copy each way per update. A differentiable cast of every
+    tensor in every update gives the same rounding and was measured slower (~10% of a bf16 critic update, ~9% of
+    the bf16 actor update: per-op overhead and a new float32 gradient allocation per tensor and update).
 
     :param masters: the float32 tensors
     :param dtype: the compute dtype
-    :param trained: whether gradients are wanted (the copies require grad and each master gets a float32
-        ``.grad`` buffer, filled by ``gradients_to_masters``)
+    :param trained: whether gradients are wanted (each master gets a float32 ``.grad`` buffer, filled by
+        ``gradients_to_masters``)
     """
 
     def __init__(self, masters: Sequence[th.Tensor], dtype: th.dtype, trained: bool):
         self.masters = list(masters)
-        self.copies = [master.detach().to(dtype).requires_grad_(trained) for master in self.masters]
+        self.copies = [master.detach().to(dtype) for master in self.masters]
         if trained:
             for master in self.masters:
                 master.grad = th.empty_like(master)
 
-    def zero_grad(self) -> None:
-        """Drop the copies' gradients before a backward pass."""
-        for copy in self.copies:
-            copy.grad = None
-
-    def gradients_to_masters(self) -> None:
-        """Cast the copies' gradients into the masters' float32 ``.grad`` buffers."""
+    def gradients_to_masters(self, grads: Sequence[th.Tensor]) -> None:
+        """
+        :param grads: the gradients with respect to the copies, in the order of the masters; cast into the
+            masters' float32 ``.grad`` buffers
+        """
         with th.no_grad():
-            th._foreach_copy_([master.grad for master in self.masters], [copy.grad for copy in self.copies])
+            th._foreach_copy_([master.grad for master in self.masters], list(grads))
 
     def refresh(self) -> None:
         """Cast the masters' current values into the copies (after an optimizer step or a soft update)."""
         with th.no_grad():
             th._foreach_copy_(self.copies, self.masters)
+
+
+def set_gradients(parameters: Sequence[th.Tensor], grads: Sequence[th.Tensor]) -> None:
+    """
+    :param parameters: float32 parameters
+    :param grads: their gradients, taken as their ``.grad``
+    """
+    for parameter, grad in zip(parameters, grads, strict=True):
+        parameter.grad = grad
 
 
 class BatchedGradientPhase:
@@ -349,6 +459,7 @@ class BatchedGradientPhase:
         self.gamma, self.tau, self.dtype = gamma, tau, dtype
         self.target_policy_noise, self.target_noise_clip = target_policy_noise, target_noise_clip
         self.obs_dim = get_flattened_obs_dim(actor.observation_space)
+        self._actions = slice(self.obs_dim, None)  # where the actions sit in the critic's input
         self._critic_params = list(critic.parameters())
         self._critic_target_params = list(critic_target.parameters())
         # Where each Q-network's (weight, bias) pairs sit in the flat parameter lists above.
@@ -390,6 +501,7 @@ class BatchedGradientPhase:
         discounts = data.discounts if data.discounts is not None else self.gamma
         return inputs, target_inputs, data.rewards, (1 - data.dones) * discounts
 
+    @th.no_grad()
     def train_critic(
         self, target_actor: th.Tensor, n_updates: int, stream: MinibatchStream, remaining: int
     ) -> list[th.Tensor]:
@@ -414,38 +526,40 @@ class BatchedGradientPhase:
         else:
             compute, target_compute = master, target_master
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
+        loss_grad = th.ones((), dtype=th.float32)  # d(loss)/d(each Q-network's MSE): the loss is their sum
         losses = []
         for update in range(n_updates):
             if update % CRITIC_INPUT_CHUNK == 0:
                 chunk = stream.take(min(CRITIC_INPUT_CHUNK, n_updates - update), remaining - update)
                 inputs, target_inputs, rewards, not_done_discounts = self._critic_inputs(actor_weights, chunk)
             index = update % CRITIC_INPUT_CHUNK
-            with th.no_grad():
-                target_input = target_inputs[index]
-                next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
-                next_q = next_q.min(dim=1, keepdim=True).values
-                target_q = rewards[index] + not_done_discounts[index] * next_q
-            loss = sum(F.mse_loss(self.critic_layout.forward(w, inputs[index]).float(), target_q) for w in q_weights)
-            assert isinstance(loss, th.Tensor)
+            target_input = target_inputs[index]
+            next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
+            next_q = next_q.min(dim=1, keepdim=True).values
+            target_q = rewards[index] + not_done_discounts[index] * next_q
+            mse_losses, grads = [], [th.empty(0)] * len(master)
+            for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
+                q_values, saved = self.critic_layout.forward_saving(weights, inputs[index])
+                q_values = q_values.float()
+                mse_losses.append(F.mse_loss(q_values, target_q))
+                q_grad = th.ops.aten.mse_loss_backward(loss_grad, q_values, target_q, MEAN_REDUCTION).to(self.dtype)
+                for position, grad in zip(indices, self.critic_layout.backward(weights, saved, q_grad)[0], strict=True):
+                    grads[position] = grad
             if low_precision:
-                copies.zero_grad()
-                loss.backward()
-                copies.gradients_to_masters()
+                copies.gradients_to_masters(grads)
             else:
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                set_gradients(master, grads)
             optimizer_step()
-            with th.no_grad():
-                # The reference soft-updates the critic target after every critic step.
-                th._foreach_lerp_(target_master, master, self.tau)
+            # The reference soft-updates the critic target after every critic step.
+            th._foreach_lerp_(target_master, master, self.tau)
             if low_precision:
                 copies.refresh()
                 target_copies.refresh()
-            losses.append(loss.detach())
-        if low_precision:
-            optimizer.zero_grad(set_to_none=True)  # no float32 gradient buffers left behind
+            losses.append(sum(mse_losses))
+        optimizer.zero_grad(set_to_none=True)  # no gradient buffers left behind
         return losses
 
+    @th.no_grad()
     def train_actors(
         self, individuals: th.Tensor, n_updates: int, stream: MinibatchStream, optimizer_class: type, **optimizer_kwargs
     ) -> tuple[th.Tensor, list[th.Tensor]]:
@@ -463,11 +577,10 @@ class BatchedGradientPhase:
         """
         n_individuals = len(individuals)
         low_precision = self.dtype != th.float32
-        # One tensor per stacked layer (not views of one flat tensor, whose backward would add every layer's
-        # gradient into a zero-filled full-size buffer), weights stored (P, in, out) so that neither the
-        # forward nor the bf16 -> fp32 cast of the weight gradient works on a transposed layout.
+        # One tensor per stacked layer, weights stored (P, in, out) so that neither the forward nor the bf16 ->
+        # fp32 cast of the weight gradient works on a transposed layout.
         stacked = [
-            part.detach().clone(memory_format=th.contiguous_format).requires_grad_(not low_precision)
+            part.detach().clone(memory_format=th.contiguous_format)
             for weight, bias in self.actor_layout.unflatten(individuals)
             for part in (weight.transpose(1, 2), bias)
         ]
@@ -477,32 +590,35 @@ class BatchedGradientPhase:
         optimizer = optimizer_class(stacked, **optimizer_kwargs)
         optimizer_step = FusedAdamStep(optimizer)
         # Frozen critic: no weight gradients are computed, only gradients with respect to the actions.
-        critic_weights = [
-            (w.detach().to(self.dtype), b.detach().to(self.dtype)) for w, b in module_weights(self.critic.q_networks[0])
-        ]
+        critic_weights = [(w.to(self.dtype), b.to(self.dtype)) for w, b in module_weights(self.critic.q_networks[0])]
+        # d(sum of the individuals' losses)/d(each Q-value) is -1 / batch_size (loss: -Q1 averaged over the
+        # minibatch); the individuals do not share parameters, so each one gets its own gradient. Computed as
+        # autograd does (the mean's backward divides in float32, then the cast back to the compute dtype).
+        batch_size = stream.batch_size
+        q_grad = th.full((n_individuals * batch_size, 1), -1.0).div_(batch_size).to(self.dtype)
         losses = []
         for update in range(n_updates):
             obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
             obs_compute = obs.to(self.dtype)
-            actions = self.actor_layout.stacked_forward(compute_weights, obs_compute, transposed=True)
+            actions, actor_saved = self.actor_layout.forward_saving(compute_weights, obs_compute, stacked=True)
             q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
-            q_values = self.critic_layout.forward(critic_weights, q_input).view(n_individuals, -1).float()
-            loss = -q_values.mean(dim=1)
+            q_values, critic_saved = self.critic_layout.forward_saving(critic_weights, q_input)
+            losses.append(-q_values.view(n_individuals, -1).float().mean(dim=1))
+            _, action_grad = self.critic_layout.backward(
+                critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True, input_features=self._actions
+            )
+            assert action_grad is not None
+            action_grad = action_grad.view(n_individuals, batch_size, -1)
+            grads = self.actor_layout.backward(compute_weights, actor_saved, action_grad, stacked=True)[0]
             if copies is not None:
-                copies.zero_grad()
+                copies.gradients_to_masters(grads)
             else:
-                optimizer.zero_grad(set_to_none=True)
-            # Individuals do not share parameters: the gradient of the sum is each one's own gradient.
-            loss.sum().backward()
-            if copies is not None:
-                copies.gradients_to_masters()
+                set_gradients(stacked, grads)
             optimizer_step()
             if copies is not None:
                 copies.refresh()
-            losses.append(loss.detach())
-        with th.no_grad():
-            weights = zip(stacked[::2], stacked[1::2], strict=True)
-            return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
+        weights = zip(stacked[::2], stacked[1::2], strict=True)
+        return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
 
 
 def stack_losses(losses: Sequence[th.Tensor]) -> list[float]:
