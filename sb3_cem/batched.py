@@ -169,7 +169,6 @@ class MlpLayout:
         stacked: bool = False,
         weight_grads: bool = True,
         input_grad: bool = False,
-        input_features: slice | None = None,
     ) -> tuple[list[th.Tensor], th.Tensor | None]:
         """
         The gradients of a ``forward_saving`` pass by hand, with the kernels and operand layouts autograd uses for
@@ -183,9 +182,6 @@ class MlpLayout:
         :param stacked: as given to ``forward_saving``
         :param weight_grads: whether the weights' and biases' gradients are wanted
         :param input_grad: whether the input's gradient is wanted
-        :param input_features: the input features (last dimension) whose gradient is wanted, all when None: the
-            first layer then multiplies by only those columns of its weight (each column of a matmul's result
-            depends on its own column only: the same values, tested)
         :return: the gradients ``[weight, bias, weight, bias, ...]`` in the order of the layers (empty without
             ``weight_grads``), and the input's gradient (None without ``input_grad``)
         """
@@ -201,18 +197,12 @@ class MlpLayout:
                         grads += [grad.sum(1), th.bmm(kept.transpose(1, 2), grad)]
                     else:
                         grads += [grad.sum(0), th.mm(grad.t(), kept)]
-                if index == 0:
-                    if not input_grad:
-                        return grads[::-1], None
-                    if input_features is not None:
-                        weight = weight[:, input_features]  # the input dimension: (out, in) and (P, in, out) alike
-                        input_features = None
+                if index == 0 and not input_grad:
+                    return grads[::-1], None
                 grad = th.bmm(grad, weight.transpose(1, 2)) if stacked else th.mm(grad, weight)
             else:
                 grad = activation_backward(step, grad, kept)
-        if not input_grad:
-            return grads[::-1], None
-        return grads[::-1], grad if input_features is None else grad[..., input_features]
+        return grads[::-1], grad if input_grad else None
 
 
 def activation_backward(activation: nn.Module, grad: th.Tensor, kept: th.Tensor) -> th.Tensor:
@@ -459,7 +449,6 @@ class BatchedGradientPhase:
         self.gamma, self.tau, self.dtype = gamma, tau, dtype
         self.target_policy_noise, self.target_noise_clip = target_policy_noise, target_noise_clip
         self.obs_dim = get_flattened_obs_dim(actor.observation_space)
-        self._actions = slice(self.obs_dim, None)  # where the actions sit in the critic's input
         self._critic_params = list(critic.parameters())
         self._critic_target_params = list(critic_target.parameters())
         # Where each Q-network's (weight, bias) pairs sit in the flat parameter lists above.
@@ -604,11 +593,11 @@ class BatchedGradientPhase:
             q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
             q_values, critic_saved = self.critic_layout.forward_saving(critic_weights, q_input)
             losses.append(-q_values.view(n_individuals, -1).float().mean(dim=1))
-            _, action_grad = self.critic_layout.backward(
-                critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True, input_features=self._actions
+            _, q_input_grad = self.critic_layout.backward(
+                critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True
             )
-            assert action_grad is not None
-            action_grad = action_grad.view(n_individuals, batch_size, -1)
+            assert q_input_grad is not None
+            action_grad = q_input_grad.view(n_individuals, batch_size, -1)[:, :, self.obs_dim :]
             grads = self.actor_layout.backward(compute_weights, actor_saved, action_grad, stacked=True)[0]
             if copies is not None:
                 copies.gradients_to_masters(grads)

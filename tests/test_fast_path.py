@@ -262,6 +262,46 @@ def test_mlp_layout_round_trips_flat_parameters_and_matches_the_module():
     th.testing.assert_close(layout.stacked_forward(weights, x)[0], net(x[0]))
 
 
+def autograd_gradients(layout, weights, x, output_grad, stacked):
+    """Gradients of the weights and of the input through autograd (the formulation the batched phases replaced)."""
+    leaves = [part.detach().clone().requires_grad_(True) for pair in weights for part in pair]
+    x = x.detach().clone().requires_grad_(True)
+    pairs = list(zip(leaves[::2], leaves[1::2], strict=True))
+    output = layout.stacked_forward(pairs, x, transposed=True) if stacked else layout.forward(pairs, x)
+    *grads, input_grad = th.autograd.grad(output, [*leaves, x], output_grad)
+    return output.detach(), grads, input_grad
+
+
+@pytest.mark.parametrize("stacked", [False, True])
+@pytest.mark.parametrize("dtype", [th.float32, th.bfloat16])
+@pytest.mark.parametrize("hidden_activation", [nn.Tanh, lambda: nn.LeakyReLU(0.1, inplace=True), nn.ELU])
+def test_mlp_backward_by_hand_equals_autograd_bitwise(stacked, dtype, hidden_activation):
+    # The batched phases compute the MLPs' gradients with MlpLayout.backward instead of autograd: the same
+    # kernels in the same layouts, so the same bits. An in-place activation without an output-based backward
+    # (LeakyReLU here) must not overwrite the input its backward reads.
+    generator = th.Generator().manual_seed(0)
+    net = nn.Sequential(nn.Linear(6, 16), nn.ReLU(), nn.Linear(16, 12), hidden_activation(), nn.Linear(12, 3), nn.Tanh())
+    layout = MlpLayout(net)
+    n_networks, batch = 3, 10
+    flat = th.randn(n_networks, layout.n_params, generator=generator)
+    weights = [(w.transpose(1, 2).contiguous(), b) if stacked else (w[0], b[0]) for w, b in layout.unflatten(flat)]
+    weights = [(w.to(dtype), b.to(dtype)) for w, b in weights]
+    shape = (n_networks, batch) if stacked else (batch,)
+    x = th.randn(*shape, 6, generator=generator).to(dtype)
+    output_grad = th.randn(*shape, 3, generator=generator).to(dtype)
+    expected_output, expected_grads, expected_input_grad = autograd_gradients(layout, weights, x, output_grad, stacked)
+    output, saved = layout.forward_saving(weights, x, stacked=stacked)
+    assert th.equal(output, expected_output)
+    grads, input_grad = layout.backward(weights, saved, output_grad, stacked=stacked, input_grad=True)
+    assert len(grads) == len(expected_grads)
+    for mine, theirs in zip(grads, expected_grads, strict=True):
+        assert mine.dtype == theirs.dtype and th.equal(mine, theirs)
+    assert th.equal(input_grad, expected_input_grad)
+    # No input gradient, or no weight gradients: the same values for what is asked.
+    assert layout.backward(weights, saved, output_grad, stacked=stacked)[1] is None
+    assert layout.backward(weights, saved, output_grad, stacked=stacked, weight_grads=False, input_grad=True)[0] == []
+
+
 def test_mlp_layout_rejects_layers_it_cannot_batch():
     with pytest.raises(ValueError, match="LayerNorm"):
         MlpLayout(nn.Sequential(nn.Linear(3, 5), nn.LayerNorm(5), nn.Linear(5, 2)))
