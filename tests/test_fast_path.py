@@ -107,7 +107,8 @@ def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, mi
 def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update(n_updates):
     # The batched phase keeps bf16 copies of the critic between updates; they must follow the float32 master
     # weights (and the soft-updated target) after every step, or updates 2.. would use stale weights. Target
-    # actions are computed CRITIC_INPUT_CHUNK minibatches at a time: across a chunk boundary too.
+    # actions are computed CRITIC_INPUT_CHUNK minibatches at a time: across a chunk boundary too. Its gradients
+    # are computed by hand with autograd's kernels: bitwise the same as autograd through the casts.
     model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
     reference = copy.deepcopy(model)
     target_actor = th.as_tensor(model.cem.mean, dtype=th.float32)
@@ -120,7 +121,7 @@ def test_bfloat16_critic_phase_equals_casting_every_weight_in_every_update(n_upd
     assert len(losses) == n_updates
     for network in ("critic", "critic_target"):
         for mine, theirs in zip(getattr(model, network).parameters(), getattr(reference, network).parameters(), strict=True):
-            th.testing.assert_close(mine, theirs, rtol=0, atol=1e-6)
+            th.testing.assert_close(mine, theirs, rtol=0, atol=0)
     assert all(parameter.grad is None for parameter in model.critic.parameters())
 
 
@@ -148,7 +149,7 @@ def bfloat16_actor_updates_through_differentiable_casts(model, individuals, mini
 
 def test_bfloat16_actor_phase_equals_casting_every_weight_in_every_update():
     # The actor phase keeps bf16 copies of the stacked actors between updates: they must follow the float32
-    # master weights after every Adam step.
+    # master weights after every Adam step. Gradients by hand: bitwise the same as autograd's.
     model = make_model(CEMTD3, gradient_schedule="batched", update_dtype="bfloat16").learn(2 * GENERATION_STEPS)
     individuals = th.as_tensor(np.stack([model.cem.mean, model.cem.mean * 0.5]), dtype=th.float32)
     n_updates = 5
@@ -163,7 +164,7 @@ def test_bfloat16_actor_phase_equals_casting_every_weight_in_every_update():
     )
     assert len(losses) == n_updates
     assert not th.equal(trained, individuals)
-    th.testing.assert_close(trained, reference, rtol=0, atol=1e-6)
+    th.testing.assert_close(trained, reference, rtol=0, atol=0)
 
 
 def cpu_rounds_float32_matmuls_to_bf16_at_medium_precision() -> bool:
