@@ -72,9 +72,9 @@ class MlpLayout:
                 self.steps.append((module.out_features, module.in_features))
                 offset += module.weight.numel() + module.bias.numel()
             elif type(module) is nn.ReLU and self.steps and isinstance(self.steps[-1], tuple):
-                # In place on the linear layer's fresh output (which autograd did not save: a linear layer saves
-                # its input): same values and gradients, no new tensor (bf16 at 500 x 400, one thread, ad hoc:
-                # 40 us in place, 83 us out of place).
+                # In place on the linear layer's fresh output (which neither autograd nor ``backward`` reads: a
+                # linear layer's backward reads its input): same values and gradients, no new tensor (bf16 at
+                # 500 x 400, one thread, ad hoc: 40 us in place, 83 us out of place).
                 self.steps.append(nn.ReLU(inplace=True))
             elif isinstance(module, ELEMENTWISE_ACTIVATIONS):
                 if getattr(module, "inplace", False) and type(module) not in OUTPUT_BACKWARDS:
