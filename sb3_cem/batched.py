@@ -39,9 +39,52 @@ from sb3_cem.adam_step import FusedAdamStep
 # Activations applied element by element: the same module works on stacked (P, B, n) inputs.
 ELEMENTWISE_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.LeakyReLU, nn.ELU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity)
 BATCHED_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
+# Signed integers of the width of the low-precision float dtypes, for ``SignBitReLU``.
+INTEGER_VIEWS = {th.bfloat16: th.int16, th.float16: th.int16}
+
+
+class SignBitReLU(nn.Module):
+    """
+    ReLU in place on a linear layer's fresh output. For a 2-byte float outside autograd the value is ReLU'd through its bits: a
+    float is negative exactly when its sign bit is set, that is when the bits read as a signed integer are
+    negative, so ``clamp_min_(0)`` on the int16 view leaves non-negative numbers untouched and turns negative ones
+    into +0. torch's bf16 ``clamp_min_`` converts every element to float32 and back; the int16 one does not
+    (bf16 500 x 400, one thread, ad hoc: 57 us against 13 us; the backward's ``threshold_backward`` 70 us against
+    25 us). The values are the same as ``torch.relu``'s except that -0.0 and a NaN with its sign bit set become
+    +0.0; a NaN reached through a non-finite weight still spreads through the matmuls' gradients into the
+    individuals, which ``CEMTD3`` checks after every gradient phase.
+    """
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """
+        :param x: a linear layer's output (overwritten)
+        :return: ``x``, ReLU'd
+        """
+        integer = INTEGER_VIEWS.get(x.dtype)
+        if integer is None or (x.requires_grad and th.is_grad_enabled()):
+            return x.relu_()  # autograd would not see through the integer view
+        x.view(integer).clamp_min_(0)
+        return x
+
+
+def sign_bit_relu_backward(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
+    """
+    :param grad: the gradient of a ``SignBitReLU``'s output
+    :param output: that output
+    :return: the gradient of its input: ``grad`` where ``output > 0``, else 0 (for 2-byte floats computed on the
+        integer views, which compare as the floats do here: ``output`` holds no negative number, no -0.0 and no
+        negative-signed NaN)
+    """
+    integer = INTEGER_VIEWS.get(grad.dtype)
+    if integer is None or output.dtype != grad.dtype:
+        return th.ops.aten.threshold_backward(grad, output, 0)
+    return th.ops.aten.threshold_backward(grad.view(integer), output.view(integer), 0).view(grad.dtype)
+
+
 # Activations whose backward reads their output, with the kernel autograd calls for it; any other activation keeps
 # its input for a backward through autograd.
 OUTPUT_BACKWARDS = {
+    SignBitReLU: sign_bit_relu_backward,
     nn.ReLU: lambda grad, output: th.ops.aten.threshold_backward(grad, output, 0),
     nn.Tanh: th.ops.aten.tanh_backward,
     nn.Sigmoid: th.ops.aten.sigmoid_backward,
@@ -75,7 +118,7 @@ class MlpLayout:
                 # In place on the linear layer's fresh output (which neither autograd nor ``backward`` reads: a
                 # linear layer's backward reads its input): same values and gradients, no new tensor (bf16 at
                 # 500 x 400, one thread, ad hoc: 40 us in place, 83 us out of place).
-                self.steps.append(nn.ReLU(inplace=True))
+                self.steps.append(SignBitReLU())
             elif isinstance(module, ELEMENTWISE_ACTIVATIONS):
                 if getattr(module, "inplace", False) and type(module) not in OUTPUT_BACKWARDS:
                     module = copy.copy(module)  # its backward needs its input: keep it

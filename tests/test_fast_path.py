@@ -19,7 +19,16 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_cem import CEMTD3
-from sb3_cem.batched import CRITIC_INPUT_CHUNK, MinibatchStream, MlpLayout, cast_weights, module_weights, sample_minibatches
+from sb3_cem.batched import (
+    CRITIC_INPUT_CHUNK,
+    MinibatchStream,
+    MlpLayout,
+    SignBitReLU,
+    cast_weights,
+    module_weights,
+    sample_minibatches,
+    sign_bit_relu_backward,
+)
 from sb3_cem.precision import denormals_flushed
 
 CPU_CAN_FLUSH = th.set_flush_denormal(False)  # whether this CPU has flush-to-zero flags (left off)
@@ -301,6 +310,35 @@ def test_mlp_backward_by_hand_equals_autograd_bitwise(stacked, dtype, hidden_act
     # No input gradient, or no weight gradients: the same values for what is asked.
     assert layout.backward(weights, saved, output_grad, stacked=stacked)[1] is None
     assert layout.backward(weights, saved, output_grad, stacked=stacked, weight_grads=False, input_grad=True)[0] == []
+
+
+@pytest.mark.parametrize("dtype", [th.bfloat16, th.float16])
+def test_sign_bit_relu_is_torch_relu_on_every_two_byte_float(dtype):
+    # Every one of the 65536 bit patterns: the same bits as torch.relu for every number but -0.0, which becomes
+    # +0.0; a NaN stays a NaN when its sign bit is clear and becomes +0.0 when it is set (documented). The backward:
+    # the same bits as autograd's threshold_backward on that output.
+    values = th.arange(-(2**15), 2**15, dtype=th.int32).to(th.int16).view(dtype)
+    mine = SignBitReLU()(values.clone())
+    numbers = ~th.isnan(values) & ~(th.signbit(values) & (values == 0))
+    assert th.equal(mine[numbers].view(th.int16), th.relu(values)[numbers].view(th.int16))
+    negative_zero_or_nan = th.signbit(values) & ~numbers
+    assert int(negative_zero_or_nan.sum()) > 1 and bool((mine[negative_zero_or_nan].view(th.int16) == 0).all())
+    assert bool(th.isnan(mine[th.isnan(values) & ~th.signbit(values)]).all())
+    grad = th.randn(len(values), generator=th.Generator().manual_seed(0)).to(dtype)
+    by_bits = sign_bit_relu_backward(grad, mine)
+    assert by_bits.dtype == dtype
+    assert th.equal(by_bits.view(th.int16), th.ops.aten.threshold_backward(grad, mine, 0).view(th.int16))
+
+
+def test_sign_bit_relu_under_autograd_and_in_float32_is_relu():
+    x = th.randn(20, generator=th.Generator().manual_seed(1))
+    for dtype in (th.float32, th.bfloat16):
+        leaf = x.to(dtype).detach().clone().requires_grad_(True)
+        output = SignBitReLU()(leaf * 1)  # in place on a fresh tensor, as in the MLPs
+        output.sum().backward()
+        assert th.equal(output.detach(), th.relu(x.to(dtype)))
+        assert th.equal(leaf.grad, (x > 0).to(dtype))
+    assert th.equal(SignBitReLU()(x.clone()), th.relu(x))
 
 
 def test_mlp_layout_rejects_layers_it_cannot_batch():
