@@ -81,6 +81,31 @@ def sign_bit_relu_backward(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
     return th.ops.aten.threshold_backward(grad.view(integer), output.view(integer), 0).view(grad.dtype)
 
 
+# oneDNN's linear with fused post-ops (what inductor's CPU backend calls); absent from torch builds without oneDNN.
+_MKLDNN_LINEAR = getattr(th.ops.mkldnn, "_linear_pointwise", None) if th.backends.mkldnn.is_available() else None
+
+
+def fused_bf16_linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, relu: bool) -> th.Tensor | None:
+    """
+    ``F.linear`` (and a ReLU after it) as one oneDNN kernel, for bf16 outside autograd: ``F.linear`` first copies
+    the broadcast bias into its output and the ReLU is a second pass, here both happen on the float32 accumulators
+    before the rounding to bf16 (bitwise the same output, tested; 500 x 400 -> 300, one thread, ad hoc: 195 us
+    against 158 us with the ReLU, 455 us against 300 us for the target actor's 3200 x 48 -> 400).
+
+    :param x: ``(B, in)`` input
+    :param weight: ``(out, in)`` weight
+    :param bias: ``(out,)`` bias
+    :param relu: whether a ReLU follows
+    :return: the layer's output (ReLU'd when ``relu``), or None where the fused kernel does not apply (another
+        dtype, autograd, a non-contiguous weight, a torch built without oneDNN)
+    """
+    if _MKLDNN_LINEAR is None or x.dtype != th.bfloat16 or x.dim() != 2 or not weight.is_contiguous():
+        return None
+    if th.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
+        return None
+    return _MKLDNN_LINEAR(x, weight, bias, "relu" if relu else "none", [], "")
+
+
 # Activations whose backward reads their output, with the kernel autograd calls for it; any other activation keeps
 # its input for a backward through autograd.
 OUTPUT_BACKWARDS = {
@@ -127,6 +152,12 @@ class MlpLayout:
             else:
                 raise ValueError(f"gradient_schedule='batched' needs an MLP of Linear layers and activations, got {module}")
         self.n_params = offset
+        # Per linear layer: whether a SignBitReLU comes next (fused into the layer by ``fused_bf16_linear``).
+        self._relu_follows = [
+            isinstance(following, SignBitReLU)
+            for step, following in zip(self.steps, [*self.steps[1:], None], strict=True)
+            if isinstance(step, tuple)
+        ]
 
     def unflatten(self, flat: th.Tensor) -> Weights:
         """
@@ -173,14 +204,35 @@ class MlpLayout:
         :param x: ``(B, in)``
         :return: ``(B, out)``
         """
-        layer = 0
+        layer, relu_done = 0, False
         for step in self.steps:
             if isinstance(step, tuple):
-                x = F.linear(x, *weights[layer])
+                x, relu_done = self._linear(layer, x, *weights[layer])
                 layer += 1
+            elif relu_done:
+                relu_done = False
             else:
                 x = step(x)
         return x
+
+    def _linear(
+        self, layer: int, x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stacked: bool = False
+    ) -> tuple[th.Tensor, bool]:
+        """
+        :param layer: index of the linear layer
+        :param x: its input
+        :param weight: its weight, ``(out, in)``, or ``(P, in, out)`` when ``stacked``
+        :param bias: its bias
+        :param stacked: whether ``x`` and the weights are stacked
+        :return: its output and whether the ``SignBitReLU`` that follows it was applied too (in oneDNN's kernel)
+        """
+        if stacked:
+            return th.baddbmm(bias.unsqueeze(1), x, weight), False
+        relu = self._relu_follows[layer]
+        fused = fused_bf16_linear(x, weight, bias, relu)
+        if fused is None:
+            return F.linear(x, weight, bias), False
+        return fused, relu
 
     def forward_saving(self, weights: Weights, x: th.Tensor, stacked: bool = False) -> tuple[th.Tensor, list[th.Tensor]]:
         """
@@ -192,13 +244,15 @@ class MlpLayout:
         :return: the output and, per step, a linear layer's input or an activation's output (or input, for an
             activation without an entry in ``OUTPUT_BACKWARDS``)
         """
-        saved, layer = [], 0
+        saved, layer, relu_done = [], 0, False
         for step in self.steps:
             if isinstance(step, tuple):
                 saved.append(x)
-                weight, bias = weights[layer]
-                x = th.baddbmm(bias.unsqueeze(1), x, weight) if stacked else F.linear(x, weight, bias)
+                x, relu_done = self._linear(layer, x, *weights[layer], stacked=stacked)
                 layer += 1
+            elif relu_done:
+                saved.append(x)
+                relu_done = False
             else:
                 inputs, x = x, step(x)
                 saved.append(x if type(step) in OUTPUT_BACKWARDS else inputs)

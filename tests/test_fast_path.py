@@ -25,6 +25,7 @@ from sb3_cem.batched import (
     MlpLayout,
     SignBitReLU,
     cast_weights,
+    fused_bf16_linear,
     module_weights,
     sample_minibatches,
     sign_bit_relu_backward,
@@ -339,6 +340,21 @@ def test_sign_bit_relu_under_autograd_and_in_float32_is_relu():
         assert th.equal(output.detach(), th.relu(x.to(dtype)))
         assert th.equal(leaf.grad, (x > 0).to(dtype))
     assert th.equal(SignBitReLU()(x.clone()), th.relu(x))
+
+
+@pytest.mark.skipif(not th.backends.mkldnn.is_available(), reason="torch built without oneDNN")
+def test_fused_bf16_linear_is_linear_then_relu_bitwise():
+    generator = th.Generator().manual_seed(2)
+    x, weight, bias = (th.randn(*shape, generator=generator).to(th.bfloat16) for shape in ((64, 56), (40, 56), (40,)))
+    linear = F.linear(x, weight, bias)
+    assert th.equal(fused_bf16_linear(x, weight, bias, relu=False), linear)
+    assert th.equal(fused_bf16_linear(x, weight, bias, relu=True), th.relu(linear))
+    # Where it does not apply it says so, and MlpLayout falls back to F.linear.
+    assert fused_bf16_linear(x.float(), weight.float(), bias.float(), relu=True) is None
+    assert fused_bf16_linear(x, weight.t().contiguous().t(), bias, relu=True) is None
+    assert fused_bf16_linear(x, weight.clone().requires_grad_(True), bias, relu=True) is None
+    with th.no_grad():
+        assert fused_bf16_linear(x, weight.clone().requires_grad_(True), bias, relu=True) is not None
 
 
 def test_mlp_layout_rejects_layers_it_cannot_batch():
