@@ -50,8 +50,13 @@ class FusedAdamStep:
     creates the Adam state); any optimizer or setting that :func:`supports_direct_step` rejects, and any step
     where a parameter has no gradient, goes through ``optimizer.step()``.
 
-    Create one per phase of updates: it holds the optimizer's state tensors, which ``load_state_dict``
-    replaces. Learning-rate changes between calls are seen (the group's values are read at every call).
+    Create one per phase of updates, as a context manager: it holds the optimizer's state tensors, which
+    ``load_state_dict`` replaces. Learning-rate changes between calls are seen (the group's values are read at
+    every call). When every parameter's step count is the same (always, unless some parameters once had no
+    gradient), only the first parameter's count is incremented and handed to the kernel for all of them: on a CPU
+    ``torch._foreach_add_`` is one ``add_`` per tensor, ~5-10 us each inside the updates (ad hoc profile: 12 of
+    them per critic update, ~2.5% of it). The other counts are brought up to date when the context is left and
+    before any step that goes through ``optimizer.step()``.
 
     :param optimizer: the optimizer to step
     """
@@ -61,23 +66,47 @@ class FusedAdamStep:
         self.direct = supports_direct_step(optimizer)
         self._params = list(optimizer.param_groups[0]["params"]) if self.direct else []
         self._state: tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor]] | None = None
+        self._shared_step: list[th.Tensor] | None = None  # the first count, once per parameter
+        self._counts_behind = False  # whether the counts but the first lag behind it
+
+    def __enter__(self) -> "FusedAdamStep":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.sync_step_counts()
+
+    def sync_step_counts(self) -> None:
+        """Copy the first parameter's step count into the others' (a no-op when they are up to date)."""
+        if self._counts_behind and self._state is not None:
+            steps = self._state[2]
+            with th.no_grad():
+                th._foreach_copy_(steps[1:], [steps[0]] * (len(steps) - 1))
+            self._counts_behind = False
 
     def __call__(self) -> None:
         grads = [parameter.grad for parameter in self._params]
         if not self.direct or any(grad is None for grad in grads):
+            self.sync_step_counts()
             self.optimizer.step()
+            self._shared_step = self._shared_step_if_equal()
             return
         if self._state is None:
             self.optimizer.step()  # creates exp_avg, exp_avg_sq and step; taken by reference below
             states = [self.optimizer.state[parameter] for parameter in self._params]
             self._state = tuple([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
+            self._shared_step = self._shared_step_if_equal()
             return
         group = self.optimizer.param_groups[0]
         exp_avgs, exp_avg_sqs, steps = self._state
         decoupled = group.get("decoupled_weight_decay", type(self.optimizer) is th.optim.AdamW)
         kernel = th._fused_adamw_ if decoupled else th._fused_adam_
         with th.no_grad():
-            th._foreach_add_(steps, 1)
+            if self._shared_step is not None:
+                steps[0].add_(1)
+                steps = self._shared_step
+                self._counts_behind = len(steps) > 1
+            else:
+                th._foreach_add_(steps, 1)
             kernel(
                 self._params,
                 grads,
@@ -93,3 +122,15 @@ class FusedAdamStep:
                 eps=group["eps"],
                 maximize=False,
             )
+
+    def _shared_step_if_equal(self) -> list[th.Tensor] | None:
+        """
+        :return: the first parameter's step count repeated once per parameter, when all counts are equal (else
+            None: each parameter's own count is used)
+        """
+        if self._state is None:
+            return None
+        steps = self._state[2]
+        if any(not th.equal(step, steps[0]) for step in steps[1:]):
+            return None
+        return [steps[0]] * len(steps)

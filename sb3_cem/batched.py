@@ -614,34 +614,35 @@ class BatchedGradientPhase:
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
         loss_grad = th.ones((), dtype=th.float32)  # d(loss)/d(each Q-network's MSE): the loss is their sum
         losses = []
-        for update in range(n_updates):
-            if update % CRITIC_INPUT_CHUNK == 0:
-                chunk = stream.take(min(CRITIC_INPUT_CHUNK, n_updates - update), remaining - update)
-                inputs, target_inputs, rewards, not_done_discounts = self._critic_inputs(actor_weights, chunk)
-            index = update % CRITIC_INPUT_CHUNK
-            target_input = target_inputs[index]
-            next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
-            next_q = next_q.min(dim=1, keepdim=True).values
-            target_q = rewards[index] + not_done_discounts[index] * next_q
-            mse_losses, grads = [], [th.empty(0)] * len(master)
-            for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
-                q_values, saved = self.critic_layout.forward_saving(weights, inputs[index])
-                q_values = q_values.float()
-                mse_losses.append(F.mse_loss(q_values, target_q))
-                q_grad = th.ops.aten.mse_loss_backward(loss_grad, q_values, target_q, MEAN_REDUCTION).to(self.dtype)
-                for position, grad in zip(indices, self.critic_layout.backward(weights, saved, q_grad)[0], strict=True):
-                    grads[position] = grad
-            if low_precision:
-                copies.gradients_to_masters(grads)
-            else:
-                set_gradients(master, grads)
-            optimizer_step()
-            # The reference soft-updates the critic target after every critic step.
-            th._foreach_lerp_(target_master, master, self.tau)
-            if low_precision:
-                copies.refresh()
-                target_copies.refresh()
-            losses.append(sum(mse_losses))
+        with optimizer_step:  # brings the Adam step counts up to date at the end
+            for update in range(n_updates):
+                if update % CRITIC_INPUT_CHUNK == 0:
+                    chunk = stream.take(min(CRITIC_INPUT_CHUNK, n_updates - update), remaining - update)
+                    inputs, target_inputs, rewards, not_done_discounts = self._critic_inputs(actor_weights, chunk)
+                index = update % CRITIC_INPUT_CHUNK
+                target_input = target_inputs[index]
+                next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
+                next_q = next_q.min(dim=1, keepdim=True).values
+                target_q = rewards[index] + not_done_discounts[index] * next_q
+                mse_losses, grads = [], [th.empty(0)] * len(master)
+                for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
+                    q_values, saved = self.critic_layout.forward_saving(weights, inputs[index])
+                    q_values = q_values.float()
+                    mse_losses.append(F.mse_loss(q_values, target_q))
+                    q_grad = th.ops.aten.mse_loss_backward(loss_grad, q_values, target_q, MEAN_REDUCTION).to(self.dtype)
+                    for position, grad in zip(indices, self.critic_layout.backward(weights, saved, q_grad)[0], strict=True):
+                        grads[position] = grad
+                if low_precision:
+                    copies.gradients_to_masters(grads)
+                else:
+                    set_gradients(master, grads)
+                optimizer_step()
+                # The reference soft-updates the critic target after every critic step.
+                th._foreach_lerp_(target_master, master, self.tau)
+                if low_precision:
+                    copies.refresh()
+                    target_copies.refresh()
+                losses.append(sum(mse_losses))
         optimizer.zero_grad(set_to_none=True)  # no gradient buffers left behind
         return losses
 
@@ -683,26 +684,27 @@ class BatchedGradientPhase:
         batch_size = stream.batch_size
         q_grad = th.full((n_individuals * batch_size, 1), -1.0).div_(batch_size).to(self.dtype)
         losses = []
-        for update in range(n_updates):
-            obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
-            obs_compute = obs.to(self.dtype)
-            actions, actor_saved = self.actor_layout.forward_saving(compute_weights, obs_compute, stacked=True)
-            q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
-            q_values, critic_saved = self.critic_layout.forward_saving(critic_weights, q_input)
-            losses.append(-q_values.view(n_individuals, -1).float().mean(dim=1))
-            _, q_input_grad = self.critic_layout.backward(
-                critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True
-            )
-            assert q_input_grad is not None
-            action_grad = q_input_grad.view(n_individuals, batch_size, -1)[:, :, self.obs_dim :]
-            grads = self.actor_layout.backward(compute_weights, actor_saved, action_grad, stacked=True)[0]
-            if copies is not None:
-                copies.gradients_to_masters(grads)
-            else:
-                set_gradients(stacked, grads)
-            optimizer_step()
-            if copies is not None:
-                copies.refresh()
+        with optimizer_step:  # brings the Adam step counts up to date at the end
+            for update in range(n_updates):
+                obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
+                obs_compute = obs.to(self.dtype)
+                actions, actor_saved = self.actor_layout.forward_saving(compute_weights, obs_compute, stacked=True)
+                q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
+                q_values, critic_saved = self.critic_layout.forward_saving(critic_weights, q_input)
+                losses.append(-q_values.view(n_individuals, -1).float().mean(dim=1))
+                _, q_input_grad = self.critic_layout.backward(
+                    critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True
+                )
+                assert q_input_grad is not None
+                action_grad = q_input_grad.view(n_individuals, batch_size, -1)[:, :, self.obs_dim :]
+                grads = self.actor_layout.backward(compute_weights, actor_saved, action_grad, stacked=True)[0]
+                if copies is not None:
+                    copies.gradients_to_masters(grads)
+                else:
+                    set_gradients(stacked, grads)
+                optimizer_step()
+                if copies is not None:
+                    copies.refresh()
         weights = zip(stacked[::2], stacked[1::2], strict=True)
         return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
 

@@ -32,10 +32,10 @@ def test_direct_steps_are_bitwise_those_of_optimizer_step(optimizer_class, kwarg
     reference_params, direct_params = make_params(), make_params()
     reference = optimizer_class(reference_params, lr=1e-2, fused=True, **kwargs)
     direct = optimizer_class(direct_params, lr=1e-2, fused=True, **kwargs)
-    stepper = FusedAdamStep(direct)
-    assert stepper.direct
     train(reference_params, reference, reference.step, 25)
-    train(direct_params, direct, stepper, 25)
+    with FusedAdamStep(direct) as stepper:
+        assert stepper.direct
+        train(direct_params, direct, stepper, 25)
     for mine, theirs in zip(direct_params, reference_params, strict=True):
         assert th.equal(mine, theirs)
         for key in ("exp_avg", "exp_avg_sq", "step"):
@@ -48,9 +48,38 @@ def test_direct_steps_skip_optimizer_step_after_the_first(monkeypatch):
     calls = []
     original = th.optim.Adam.step
     monkeypatch.setattr(th.optim.Adam, "step", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
-    train(params, optimizer, FusedAdamStep(optimizer), 5)
+    foreach_adds = []
+    original_add = th._foreach_add_
+    monkeypatch.setattr(th, "_foreach_add_", lambda *a, **k: foreach_adds.append(1) or original_add(*a, **k))
+    with FusedAdamStep(optimizer) as stepper:
+        train(params, optimizer, stepper, 5)
+        assert [int(optimizer.state[param]["step"]) for param in params] == [5, 1, 1, 1]  # one count stepped
     assert len(calls) == 1  # only the one that creates the Adam state
-    assert int(optimizer.state[params[0]]["step"]) == 5
+    # The first parameter's count stands for all (one add_ per step, not one per tensor), the others follow it on exit.
+    assert [int(optimizer.state[param]["step"]) for param in params] == [5, 5, 5, 5]
+    monkeypatch.undo()
+    assert len(foreach_adds) == 1  # the regular first step's
+
+
+def test_unequal_step_counts_are_stepped_each_and_a_fallback_brings_them_up_to_date_first():
+    params, reference_params = make_params(), make_params()
+    optimizer, reference = (th.optim.Adam(p, lr=1e-2, fused=True) for p in (params, reference_params))
+    stepper = FusedAdamStep(optimizer)
+    for tensors, step in ((params, stepper), (reference_params, reference.step)):
+        for update in range(6):
+            for tensor in tensors:
+                tensor.grad = None
+            # Direct steps (shared count), then a step with tensors 2 and 3 without gradient (fallback), then
+            # direct steps with unequal counts.
+            loss = sum(tensor.sum() ** 2 for tensor in (tensors if update != 2 else tensors[:2]))
+            loss.backward()
+            step()
+    stepper.sync_step_counts()
+    assert [int(optimizer.state[param]["step"]) for param in params] == [6, 6, 5, 5]
+    for mine, theirs in zip(params, reference_params, strict=True):
+        assert th.equal(mine, theirs)
+        for key in ("exp_avg", "exp_avg_sq", "step"):
+            assert th.equal(optimizer.state[mine][key], reference.state[theirs][key])
 
 
 @pytest.mark.parametrize(
