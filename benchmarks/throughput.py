@@ -30,6 +30,7 @@ states, replay buffer, CEM state) and the peak RSS of the whole run.
 import argparse
 import contextlib
 import json
+import math
 import os
 import platform
 import resource
@@ -47,12 +48,30 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 from torch.optim.optimizer import register_optimizer_step_post_hook
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils.flop_counter import FlopCounterMode, register_flop_formula
 
 import quadruped_env  # noqa: F401  (registers the ids)
 from sb3_cem import CEMDDPG, CEMTD3
 from sb3_cem.batched import MinibatchStream
 from sb3_cem.precision import float32_matmul_precision, flush_denormals
+
+
+def fused_linear_flops(x_shape: tuple[int, ...], w_shape: tuple[int, ...], *args: Any, **kwargs: Any) -> int:
+    """
+    FLOPs of oneDNN's fused linear (``torch.ops.mkldnn._linear_pointwise``, which the batched bf16 phases call and
+    ``FlopCounterMode`` does not know): those of the matmul, as torch counts ``addmm`` (bias and ReLU not counted).
+
+    :param x_shape: the input's shape ``(..., in)``
+    :param w_shape: the weight's shape ``(out, in)``
+    :param args: the other arguments (bias, post-op)
+    :param kwargs: ``out_shape``
+    :return: ``2 * rows * in * out``
+    """
+    return 2 * math.prod(x_shape[:-1]) * x_shape[-1] * w_shape[0]
+
+
+if getattr(th.ops.mkldnn, "_linear_pointwise", None) is not None:
+    register_flop_formula(th.ops.mkldnn._linear_pointwise)(fused_linear_flops)
 
 ALGORITHMS = {"td3": TD3, "ddpg": DDPG, "cem_td3": CEMTD3, "cem_ddpg": CEMDDPG}
 # CEM-RL variants: constructor arguments; "sequential" keeps the plain column names cem_td3 / cem_ddpg.

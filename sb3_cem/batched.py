@@ -11,6 +11,8 @@ actor phase (the reference's actor target is only read by the critic phase, whic
 ``.item()`` per update, per-parameter soft updates (``torch._foreach_lerp_``), ``Optimizer.step``'s Python
 work around the fused Adam kernel (``adam_step.FusedAdamStep``) and autograd: the MLPs' gradients are computed by
 ``MlpLayout.backward`` with the kernels autograd would call, in the same layouts (bitwise the same gradients, tested).
+In bf16, ReLU and its backward work on the activations' bits (``SignBitReLU``) and the 2-D linear layers go
+through oneDNN's fused linear (+ ReLU) kernel (``fused_bf16_linear``): the same values, tested.
 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:

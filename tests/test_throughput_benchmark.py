@@ -76,6 +76,9 @@ def test_throughput_smoke_reports_rates_ratios_and_flops(tmp_path):
     by_column = report["flops_per_update_by_column"]
     assert by_column["cem_td3_batched"]["actor"] < by_column["cem_td3"]["actor"]
     assert by_column["cem_td3_batched"]["critic"] == by_column["cem_td3"]["critic"]
+    # bf16 does the same arithmetic as fp32: counted the same, oneDNN's fused linear layers included.
+    for algo in ("cem_td3", "cem_ddpg"):
+        assert by_column[f"{algo}_batched_bf16"] == by_column[f"{algo}_batched"], algo
     assert "cem_td3/td3 env steps/s" in (tmp_path / "throughput.txt").read_text()
     assert all(report["held_memory_mib"][name] > 0 for name in algorithms)
 
