@@ -13,3 +13,8 @@
 (cd /work/stop && PYTHONPATH=/work/stop python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/f15_stop1)
 # key rows, current code again, in new2/ (GFLOP/s of the bf16 rows counted with the fused linear's formula):
 (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/f15_new2)
+# then the full benchmark once more with the FLOP count fixed (commit 0894cf9), copied to ../throughput.txt and
+# ../throughput.json (the previous full run, of the code at f04f043, moved to ../throughput_2026-12-15_f04f043_full/):
+#   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --out /work/logs/f15_full2)
+# and the key rows once more with the current code, in new3/:
+#   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/f15_new3)

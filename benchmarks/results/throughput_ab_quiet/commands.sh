@@ -17,7 +17,8 @@
 (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/e15_new1)
 (cd /work/prev && PYTHONPATH=/work/prev python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/e15_prev1)
 (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/e15_new2)
-# and the full benchmark with the final tree, copied to ../throughput.txt and ../throughput.json:
+# and the full benchmark with the final tree, copied to ../throughput.txt and ../throughput.json (moved to
+# ../throughput_2026-12-15_f04f043_full/ when the next full run replaced it):
 #   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --out /work/logs/e15_full)
 # and the key rows once more with the final tree, in backward_by_hand_new3/:
 #   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/e15_new3)
