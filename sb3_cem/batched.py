@@ -21,7 +21,9 @@ in a phase are cast once per phase.
 """
 
 import copy
+import operator
 from collections.abc import Sequence
+from functools import reduce
 
 import numpy as np
 import torch as th
@@ -268,6 +270,7 @@ class MlpLayout:
         stacked: bool = False,
         weight_grads: bool = True,
         input_grad: bool = False,
+        below_step: int | None = None,
     ) -> tuple[list[th.Tensor], th.Tensor | None]:
         """
         The gradients of a ``forward_saving`` pass by hand, with the kernels and operand layouts autograd uses for
@@ -277,16 +280,22 @@ class MlpLayout:
 
         :param weights: the weights given to ``forward_saving``
         :param saved: what it kept
-        :param grad: the gradient of the output
+        :param grad: the gradient of the output, or with ``below_step`` the gradient of that step's input
         :param stacked: as given to ``forward_saving``
         :param weight_grads: whether the weights' and biases' gradients are wanted
         :param input_grad: whether the input's gradient is wanted
+        :param below_step: start below this step (an index into ``steps``) with ``grad`` as the gradient of its
+            input, for a caller that has it already (without weight gradients: those of the skipped steps would be
+            missing)
         :return: the gradients ``[weight, bias, weight, bias, ...]`` in the order of the layers (empty without
             ``weight_grads``), and the input's gradient (None without ``input_grad``)
         """
+        if below_step is not None and weight_grads:
+            raise ValueError(f"below_step={below_step} skips layers, so it cannot give weight gradients")
+        first = len(self.steps) - 1 if below_step is None else below_step - 1
         grads: list[th.Tensor] = []
-        layer = len(weights)
-        for index in range(len(self.steps) - 1, -1, -1):
+        layer = sum(isinstance(step, tuple) for step in self.steps[: first + 1])
+        for index in range(first, -1, -1):
             step, kept = self.steps[index], saved[index]
             if isinstance(step, tuple):
                 layer -= 1
@@ -620,11 +629,14 @@ class BatchedGradientPhase:
             for update in range(n_updates):
                 if update % CRITIC_INPUT_CHUNK == 0:
                     chunk = stream.take(min(CRITIC_INPUT_CHUNK, n_updates - update), remaining - update)
-                    inputs, target_inputs, rewards, not_done_discounts = self._critic_inputs(actor_weights, chunk)
+                    # One view per update of each field (indexing a tuple instead of a tensor op per update).
+                    inputs, target_inputs, rewards, not_done_discounts = (
+                        field.unbind(0) for field in self._critic_inputs(actor_weights, chunk)
+                    )
                 index = update % CRITIC_INPUT_CHUNK
                 target_input = target_inputs[index]
-                next_q = th.cat([self.critic_layout.forward(w, target_input) for w in target_q_weights], dim=1).float()
-                next_q = next_q.min(dim=1, keepdim=True).values
+                # Clipped double-Q: the smallest target Q-value (of one network for CEM-DDPG).
+                next_q = reduce(th.minimum, [self.critic_layout.forward(w, target_input) for w in target_q_weights]).float()
                 target_q = rewards[index] + not_done_discounts[index] * next_q
                 mse_losses, grads = [], [th.empty(0)] * len(master)
                 for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
@@ -644,7 +656,7 @@ class BatchedGradientPhase:
                 if low_precision:
                     copies.refresh()
                     target_copies.refresh()
-                losses.append(sum(mse_losses))
+                losses.append(reduce(operator.add, mse_losses))
         optimizer.zero_grad(set_to_none=True)  # no gradient buffers left behind
         return losses
 
@@ -685,7 +697,13 @@ class BatchedGradientPhase:
         # autograd does (the mean's backward divides in float32, then the cast back to the compute dtype).
         batch_size = stream.batch_size
         q_grad = th.full((n_individuals * batch_size, 1), -1.0).div_(batch_size).to(self.dtype)
-        losses = []
+        # The critic is frozen and the gradient of its output constant, so when its last step is a linear layer
+        # the gradient of that layer's input is the same in every update: computed once (the same kernel).
+        critic_grad, below_step = q_grad, None
+        head = len(self.critic_layout.steps) - 1
+        if isinstance(self.critic_layout.steps[head], tuple):
+            critic_grad, below_step = th.mm(q_grad, critic_weights[-1][0]), head
+        q_values_per_update = []
         with optimizer_step:  # brings the Adam step counts up to date at the end
             for update in range(n_updates):
                 obs = stream.take(n_individuals, (n_updates - update) * n_individuals).observations
@@ -693,9 +711,9 @@ class BatchedGradientPhase:
                 actions, actor_saved = self.actor_layout.forward_saving(compute_weights, obs_compute, stacked=True)
                 q_input = th.cat([obs_compute, actions], dim=2).view(-1, self.obs_dim + actions.shape[2])
                 q_values, critic_saved = self.critic_layout.forward_saving(critic_weights, q_input)
-                losses.append(-q_values.view(n_individuals, -1).float().mean(dim=1))
+                q_values_per_update.append(q_values)
                 _, q_input_grad = self.critic_layout.backward(
-                    critic_weights, critic_saved, q_grad, weight_grads=False, input_grad=True
+                    critic_weights, critic_saved, critic_grad, weight_grads=False, input_grad=True, below_step=below_step
                 )
                 assert q_input_grad is not None
                 action_grad = q_input_grad.view(n_individuals, batch_size, -1)[:, :, self.obs_dim :]
@@ -708,6 +726,11 @@ class BatchedGradientPhase:
                 if copies is not None:
                     copies.refresh()
         weights = zip(stacked[::2], stacked[1::2], strict=True)
+        # The losses (-Q1 averaged over each individual's minibatch), all updates' at once.
+        losses = []
+        if q_values_per_update:
+            q_values = th.stack(q_values_per_update).view(n_updates, n_individuals, -1)
+            losses = list(q_values.float().mean(dim=2).neg().unbind(0))
         return self.actor_layout.flatten([(weight.transpose(1, 2), bias) for weight, bias in weights]), losses
 
 
