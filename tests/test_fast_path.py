@@ -311,6 +311,20 @@ def test_mlp_backward_by_hand_equals_autograd_bitwise(stacked, dtype, hidden_act
     # No input gradient, or no weight gradients: the same values for what is asked.
     assert layout.backward(weights, saved, output_grad, stacked=stacked)[1] is None
     assert layout.backward(weights, saved, output_grad, stacked=stacked, weight_grads=False, input_grad=True)[0] == []
+    # Started below the output layer with the gradient of its input (what the actor phase precomputes for the frozen
+    # critic): the same input gradient.
+    head_weight, head_output_grad = weights[-1][0], th.ops.aten.tanh_backward(output_grad, saved[-1])
+    if stacked:
+        head_input_grad = th.bmm(head_output_grad, head_weight.transpose(1, 2))
+    else:
+        head_input_grad = th.mm(head_output_grad, head_weight)
+    below = len(layout.steps) - 2  # the last step is the output Tanh, the one before it the output layer
+    _, from_below = layout.backward(
+        weights, saved, head_input_grad, stacked=stacked, weight_grads=False, input_grad=True, below_step=below
+    )
+    assert th.equal(from_below, expected_input_grad)
+    with pytest.raises(ValueError, match="below_step=4"):
+        layout.backward(weights, saved, head_input_grad, stacked=stacked, below_step=below)
 
 
 @pytest.mark.parametrize("dtype", [th.bfloat16, th.float16])
