@@ -18,3 +18,6 @@
 #   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --out /work/logs/f15_full2)
 # and the key rows once more with the current code, in new3/:
 #   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/f15_new3)
+# and the key rows with the final code (6b9dabb: also the small changes to the actor and critic phases), in new4/
+# (machine busier: fp32 peak readings 87..137):
+#   (cd /work/main && python benchmarks/throughput.py --threads 1 --episode-length 100 --chunk-steps 1000 --rounds 9 --variants batched_bf16 --out /work/logs/f15_new4)
