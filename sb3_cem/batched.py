@@ -49,10 +49,10 @@ INTEGER_VIEWS = {th.bfloat16: th.int16, th.float16: th.int16}
 
 class SignBitReLU(nn.Module):
     """
-    ReLU in place on a linear layer's fresh output. For a 2-byte float outside autograd the value is ReLU'd through its bits: a
-    float is negative exactly when its sign bit is set, that is when the bits read as a signed integer are
-    negative, so ``clamp_min_(0)`` on the int16 view leaves non-negative numbers untouched and turns negative ones
-    into +0. torch's bf16 ``clamp_min_`` converts every element to float32 and back; the int16 one does not
+    ReLU in place on a linear layer's fresh output. For a 2-byte float outside autograd the value is ReLU'd
+    through its bits: a float is negative exactly when its sign bit is set, that is when the bits read as a signed
+    integer are negative, so ``clamp_min_(0)`` on the int16 view leaves non-negative numbers untouched and turns
+    negative ones into +0. torch's bf16 ``clamp_min_`` converts every element to float32 and back; the int16 one does not
     (bf16 500 x 400, one thread, ad hoc: 57 us against 13 us; the backward's ``threshold_backward`` 70 us against
     25 us). The values are the same as ``torch.relu``'s except that -0.0 and a NaN with its sign bit set become
     +0.0; a NaN reached through a non-finite weight still spreads through the matmuls' gradients into the
