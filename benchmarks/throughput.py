@@ -52,7 +52,7 @@ from torch.utils.flop_counter import FlopCounterMode, register_flop_formula
 
 import quadruped_env  # noqa: F401  (registers the ids)
 from sb3_cem import CEMDDPG, CEMTD3
-from sb3_cem.batched import MinibatchStream
+from sb3_cem.batched import MKLDNN_FUSED_LINEAR, MinibatchStream
 from sb3_cem.precision import float32_matmul_precision, flush_denormals
 
 
@@ -70,8 +70,8 @@ def fused_linear_flops(x_shape: tuple[int, ...], w_shape: tuple[int, ...], *args
     return 2 * math.prod(x_shape[:-1]) * x_shape[-1] * w_shape[0]
 
 
-if getattr(th.ops.mkldnn, "_linear_pointwise", None) is not None:
-    register_flop_formula(th.ops.mkldnn._linear_pointwise)(fused_linear_flops)
+if MKLDNN_FUSED_LINEAR is not None:
+    register_flop_formula(MKLDNN_FUSED_LINEAR)(fused_linear_flops)
 
 ALGORITHMS = {"td3": TD3, "ddpg": DDPG, "cem_td3": CEMTD3, "cem_ddpg": CEMDDPG}
 # CEM-RL variants: constructor arguments; "sequential" keeps the plain column names cem_td3 / cem_ddpg.

@@ -86,7 +86,7 @@ def sign_bit_relu_backward(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
 
 
 # oneDNN's linear with fused post-ops (what inductor's CPU backend calls); absent from torch builds without oneDNN.
-_MKLDNN_LINEAR = getattr(th.ops.mkldnn, "_linear_pointwise", None) if th.backends.mkldnn.is_available() else None
+MKLDNN_FUSED_LINEAR = getattr(th.ops.mkldnn, "_linear_pointwise", None) if th.backends.mkldnn.is_available() else None
 
 
 def fused_bf16_linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, relu: bool) -> th.Tensor | None:
@@ -103,11 +103,11 @@ def fused_bf16_linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, relu: bo
     :return: the layer's output (ReLU'd when ``relu``), or None where the fused kernel does not apply (another
         dtype, autograd, a non-contiguous weight, a torch built without oneDNN)
     """
-    if _MKLDNN_LINEAR is None or x.dtype != th.bfloat16 or x.dim() != 2 or not weight.is_contiguous():
+    if MKLDNN_FUSED_LINEAR is None or x.dtype != th.bfloat16 or x.dim() != 2 or not weight.is_contiguous():
         return None
     if th.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
         return None
-    return _MKLDNN_LINEAR(x, weight, bias, "relu" if relu else "none", [], "")
+    return MKLDNN_FUSED_LINEAR(x, weight, bias, "relu" if relu else "none", [], "")
 
 
 # Activations whose backward reads their output, with the kernel autograd calls for it; any other activation keeps

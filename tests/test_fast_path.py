@@ -21,6 +21,7 @@ from torch.nn import functional as F
 from sb3_cem import CEMTD3
 from sb3_cem.batched import (
     CRITIC_INPUT_CHUNK,
+    MKLDNN_FUSED_LINEAR,
     MinibatchStream,
     MlpLayout,
     SignBitReLU,
@@ -356,7 +357,7 @@ def test_sign_bit_relu_under_autograd_and_in_float32_is_relu():
     assert th.equal(SignBitReLU()(x.clone()), th.relu(x))
 
 
-@pytest.mark.skipif(not th.backends.mkldnn.is_available(), reason="torch built without oneDNN")
+@pytest.mark.skipif(MKLDNN_FUSED_LINEAR is None, reason="torch built without oneDNN")
 def test_fused_bf16_linear_is_linear_then_relu_bitwise():
     generator = th.Generator().manual_seed(2)
     x, weight, bias = (th.randn(*shape, generator=generator).to(th.bfloat16) for shape in ((64, 56), (40, 56), (40,)))
