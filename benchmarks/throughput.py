@@ -47,7 +47,6 @@ from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
-from torch.optim.optimizer import register_optimizer_step_post_hook
 from torch.utils.flop_counter import FlopCounterMode, register_flop_formula
 
 import quadruped_env  # noqa: F401  (registers the ids)
@@ -262,6 +261,11 @@ class UpdateMeter:
     """
     Counts optimizer steps (critic and actor apart) and the wall time spent inside a model's update method.
 
+    SB3's models are counted by step hooks on their own two optimizers; CEM-RL's from the model's own counters
+    (a batched step is n_grad updates). No global hook (``register_optimizer_step_post_hook``): with one, the
+    batched schedule's ``FusedAdamStep`` would take ``optimizer.step()`` so as not to skip it, and the run
+    would measure that slower path instead of the one users get (ad hoc, 2026-12-15: ~4% per generation).
+
     :param model: the algorithm to watch
     :param update_method: name of the method that holds all its gradient updates
     """
@@ -281,15 +285,21 @@ class UpdateMeter:
                 self.update_seconds += time.perf_counter() - start
 
         setattr(model, update_method, timed)
+        if not isinstance(model, CEMTD3):
+            for optimizer in (model.critic.optimizer, model.actor.optimizer):
+                optimizer.register_step_post_hook(lambda stepped, *_: self.count(stepped))
 
     def count(self, optimizer: th.optim.Optimizer) -> None:
-        """:param optimizer: the optimizer that just stepped"""
-        if isinstance(self.model, CEMTD3):  # counted from the model's own counters (a batched step is n_grad)
-            return
+        """:param optimizer: the SB3 model's optimizer that just stepped"""
         if optimizer is self.model.critic.optimizer:
             self.critic_updates += 1
         else:
             self.actor_updates += 1
+
+    def read_model_counters(self) -> None:
+        """Take CEM-RL's update counts from the model (a no-op for SB3's, counted by the hooks)."""
+        if isinstance(self.model, CEMTD3):
+            self.critic_updates, self.actor_updates = self.model._n_critic_updates, self.model._n_actor_updates
 
 
 def make_model(name: str, args: argparse.Namespace, variant: str = "sequential") -> BaseAlgorithm:
@@ -325,16 +335,14 @@ def measure_round(model: BaseAlgorithm, meter: UpdateMeter, name: str, chunk_ste
     :param chunk_steps: env steps of one round for TD3 / DDPG (CEM-RL runs one generation)
     :return: env steps, updates and seconds of this round
     """
-    if isinstance(model, CEMTD3):
-        meter.critic_updates, meter.actor_updates = model._n_critic_updates, model._n_actor_updates
+    meter.read_model_counters()
     steps_before, critic_before, actor_before = model.num_timesteps, meter.critic_updates, meter.actor_updates
     update_seconds_before = meter.update_seconds
     target = model.num_timesteps + (1 if name.startswith("cem_") else chunk_steps)
     start = time.perf_counter()
     model.learn(target - model.num_timesteps, reset_num_timesteps=False)
     seconds = time.perf_counter() - start
-    if isinstance(model, CEMTD3):
-        meter.critic_updates, meter.actor_updates = model._n_critic_updates, model._n_actor_updates
+    meter.read_model_counters()
     return {
         "env_steps": model.num_timesteps - steps_before,
         "critic_updates": meter.critic_updates - critic_before,
@@ -427,12 +435,9 @@ def main(argv: list[str] | None = None) -> dict:
         for algorithm in ("cem_td3", "cem_ddpg"):
             columns[column(algorithm, variant)] = (algorithm, variant)
     models, meters = {}, {}
-    active: list[UpdateMeter] = []
-    hook = register_optimizer_step_post_hook(lambda optimizer, *_: active[0].count(optimizer))
     for name, (algorithm, variant) in columns.items():
         models[name] = make_model(algorithm, args, variant or "sequential")
         meters[name] = UpdateMeter(models[name], "_improve_by_gradient" if name.startswith("cem_") else "train")
-        active[:] = [meters[name]]
         # Warm up past learning_starts; CEM-RL also needs one generation with gradient steps done.
         with sb3_settings(name):
             models[name].learn(args.learning_starts)
@@ -442,12 +447,10 @@ def main(argv: list[str] | None = None) -> dict:
     rounds: dict[str, list[dict[str, float]]] = {name: [] for name in columns}
     for _ in range(args.rounds):
         for name, model in models.items():
-            active[:] = [meters[name]]
             with sb3_settings(name):
                 rounds[name].append(measure_round(model, meters[name], name, args.chunk_steps))
         peak_samples["fp32"].append(matmul_peak_gflops(seconds=peak_seconds))
         peak_samples["bf16"].append(matmul_peak_gflops(seconds=peak_seconds, dtype=th.bfloat16))
-    hook.remove()
     peak, bf16_peak = statistics.median(peak_samples["fp32"]), statistics.median(peak_samples["bf16"])
 
     model_flops = {

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import TD3
 
-from sb3_cem import CEMTD3
+from sb3_cem import CEMTD3, adam_step
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
@@ -118,3 +118,27 @@ def test_throughput_medium_variants_add_a_td3_column_under_the_same_precision(tm
     assert report["ratios"]["td3_medium/td3"] == speed["td3_medium"] / speed["td3"]
     assert report["ratios"]["cem_td3_batched_medium/td3_medium"] == speed["cem_td3_batched_medium"] / speed["td3_medium"]
     assert "cem_ddpg_batched_medium/td3_medium" not in report["ratios"]
+
+
+def test_update_meter_counts_sb3_updates_by_their_own_optimizers_hooks():
+    td3 = TD3("MlpPolicy", "Pendulum-v1", learning_starts=10, policy_kwargs=dict(net_arch=[8, 8]))
+    meter = throughput.UpdateMeter(td3, "train")
+    td3.learn(30)
+    # TD3 trains from step 11 on: one critic update per env step, an actor update every policy_delay (2).
+    assert (meter.critic_updates, meter.actor_updates) == (20, 10)
+    assert meter.update_seconds > 0
+
+
+def test_throughput_run_leaves_the_batched_phase_on_its_direct_adam_step(tmp_path, monkeypatch):
+    # A global optimizer step hook (as the benchmark once registered to count TD3's updates) would send the
+    # batched phase's Adam steps through optimizer.step(), so as not to skip it: a slower path than users get.
+    seen = []
+
+    def spy() -> bool:
+        seen.append(adam_step_hooks())
+        return seen[-1]
+
+    adam_step_hooks = adam_step.has_global_step_hooks
+    monkeypatch.setattr(adam_step, "has_global_step_hooks", spy)
+    throughput.main(["--smoke", "--variants", "batched", "--out", str(tmp_path)])
+    assert seen and not any(seen)
