@@ -132,13 +132,12 @@ def test_update_meter_counts_sb3_updates_by_their_own_optimizers_hooks():
 def test_throughput_run_leaves_the_batched_phase_on_its_direct_adam_step(tmp_path, monkeypatch):
     # A global optimizer step hook (as the benchmark once registered to count TD3's updates) would send the
     # batched phase's Adam steps through optimizer.step(), so as not to skip it: a slower path than users get.
-    seen = []
+    seen, real_check = [], adam_step.has_global_step_hooks
 
     def spy() -> bool:
-        seen.append(adam_step_hooks())
+        seen.append(real_check())
         return seen[-1]
 
-    adam_step_hooks = adam_step.has_global_step_hooks
     monkeypatch.setattr(adam_step, "has_global_step_hooks", spy)
     throughput.main(["--smoke", "--variants", "batched", "--out", str(tmp_path)])
     assert seen and not any(seen)
