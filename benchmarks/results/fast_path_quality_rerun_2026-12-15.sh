@@ -1,0 +1,26 @@
+#!/bin/bash
+# 2026-12-15 evening: the batched paths rerun with the current code (9012620). A rerun of one seed showed that the
+# batched fp32 and bf16 paths no longer reproduce the runs of 2026-12-13/14 (Pendulum-v1 seed 0 at 64-64: batched fp32
+# -131.33 against -131.96, batched bf16 -134.87 against -140.16), while the sequential path does, bitwise
+# (sequential fp32 -124.1498193 both times). So the sequential runs were kept and every batched run was trained
+# again. The earlier results: fast_path_quality_2026-12-14/ (64-64) and git history (400-300).
+# The two sets ran side by side, one per core (their "train s" columns are not comparable with the sequential
+# rows, which were timed alone, before subnormal flushing was the default; benchmarks/throughput.py is the speed
+# reference).
+. /work/venv/bin/activate
+cd /work/main
+python - <<'PY'
+import json, pathlib
+for src, dst in [("benchmarks/results/fast_path_quality_2026-12-14/fast_path_quality.json", "/work/logs/q64"),
+                 ("benchmarks/results/fast_path_quality_400_300/fast_path_quality.json", "/work/logs/q400")]:
+    report = json.load(open(src))  # (400-300: the file as it was at 94a91ed)
+    report["runs"] = {key: run for key, run in report["runs"].items() if run["path"].startswith("sequential")}
+    pathlib.Path(dst).mkdir(parents=True, exist_ok=True)
+    pathlib.Path(dst, "fast_path_quality.json").write_text(json.dumps(report, indent=2) + "\n")
+PY
+# 64-64 (the script's default), copied to fast_path_quality.{txt,json}:
+python benchmarks/fast_path_quality.py --paths batched_fp32 batched_bf16 --seeds 0 1 2 --out /work/logs/q64
+python benchmarks/fast_path_quality.py --envs QuadrupedFlat-v0 --paths batched_fp32 batched_bf16 --seeds 3 4 --out /work/logs/q64
+# 400-300, copied to fast_path_quality_400_300/:
+python benchmarks/fast_path_quality.py --net-arch 400 300 --paths batched_fp32 batched_bf16 batched_medium --seeds 0 1 2 --out /work/logs/q400
+python benchmarks/fast_path_quality.py --net-arch 400 300 --envs QuadrupedFlat-v0 --paths batched_fp32 batched_bf16 --seeds 3 4 --out /work/logs/q400
