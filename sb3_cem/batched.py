@@ -124,6 +124,10 @@ MEAN_REDUCTION = 1  # torch's enum for reduction="mean" (torch.nn._reduction.get
 Weights = list[tuple[th.Tensor, th.Tensor]]
 # The target actor is fixed during a critic phase: its actions for this many minibatches come from one forward
 # pass (one large matmul per layer instead of one per update), and the inputs are concatenated and cast at once.
+# Not bitwise the same as one pass per minibatch in every case: a matmul's blocking depends on its row count, and
+# with 64-64 networks in float32 the last bits differ, which changed whole training runs (bisected to this
+# change, commit 441a3e3, on 2026-12-15; its A/B at 400-300 and the bf16 test in tests/test_fast_path.py are
+# bitwise the same).
 CRITIC_INPUT_CHUNK = 32
 
 
