@@ -17,7 +17,10 @@ through oneDNN's fused linear (+ ReLU) kernel (``fused_bf16_linear``): the same 
 With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs in bfloat16 (AMX on
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
 the trained weights are kept as bf16 copies between updates (``ComputeCopies``), the networks that do not change
-in a phase are cast once per phase.
+in a phase are cast once per phase. The critics' output layer stays float32 (from the bf16 activations): bf16
+keeps 8 significant bits, so Q-values of ~1000 (the quadruped's) would be rounded to multiples of 4 or 8 and every
+TD error below that lost; a float32 300 -> 1 layer is also faster than a bf16 one (tiny oneDNN bf16 calls cost
+20-30 us, float32 ones 4-9 us; ad hoc, one thread, issue 6 notes).
 """
 
 import copy
@@ -215,7 +218,7 @@ class MlpLayout:
         layer, relu_done = 0, False
         for step in self.steps:
             if isinstance(step, tuple):
-                x, relu_done = self._linear(layer, x, *weights[layer])
+                x, relu_done = self._linear(layer, to_dtype_of(x, weights[layer][0]), *weights[layer])
                 layer += 1
             elif relu_done:
                 relu_done = False
@@ -249,12 +252,13 @@ class MlpLayout:
         :param weights: the weights, in the layout of ``forward`` or, when ``stacked``, stacked ``(P, in, out)``
         :param x: ``(B, in)``, or ``(P, B, in)`` when ``stacked``
         :param stacked: whether ``x`` and the weights are stacked
-        :return: the output and, per step, a linear layer's input or an activation's output (or input, for an
-            activation without an entry in ``OUTPUT_BACKWARDS``)
+        :return: the output and, per step, a linear layer's input (cast to its weight's dtype) or an activation's
+            output (or input, for an activation without an entry in ``OUTPUT_BACKWARDS``)
         """
         saved, layer, relu_done = [], 0, False
         for step in self.steps:
             if isinstance(step, tuple):
+                x = to_dtype_of(x, weights[layer][0])
                 saved.append(x)
                 x, relu_done = self._linear(layer, x, *weights[layer], stacked=stacked)
                 layer += 1
@@ -284,7 +288,9 @@ class MlpLayout:
 
         :param weights: the weights given to ``forward_saving``
         :param saved: what it kept
-        :param grad: the gradient of the output, or with ``below_step`` the gradient of that step's input
+        :param grad: the gradient of the output, or with ``below_step`` the gradient of that step's input (in the
+            dtype of the output, or of that input); a layer whose weights have another dtype than the layer below
+            hands its input gradient down in the dtype of the layer below
         :param stacked: as given to ``forward_saving``
         :param weight_grads: whether the weights' and biases' gradients are wanted
         :param input_grad: whether the input's gradient is wanted
@@ -312,9 +318,20 @@ class MlpLayout:
                 if index == 0 and not input_grad:
                     return grads[::-1], None
                 grad = th.bmm(grad, weight.transpose(1, 2)) if stacked else th.mm(grad, weight)
+                if index > 0:
+                    grad = to_dtype_of(grad, saved[index - 1])
             else:
                 grad = activation_backward(step, grad, kept)
         return grads[::-1], grad if input_grad else None
+
+
+def to_dtype_of(x: th.Tensor, reference: th.Tensor) -> th.Tensor:
+    """
+    :param x: a tensor
+    :param reference: a tensor of the dtype wanted
+    :return: ``x`` (itself when it has that dtype already) in ``reference``'s dtype
+    """
+    return x if x.dtype == reference.dtype else x.to(reference.dtype)
 
 
 def activation_backward(activation: nn.Module, grad: th.Tensor, kept: th.Tensor) -> th.Tensor:
@@ -568,6 +585,10 @@ class BatchedGradientPhase:
         self._q_network_indices = [
             [position[id(part)] for pair in module_weights(q_net) for part in pair] for q_net in critic.q_networks
         ]
+        # In a low-precision phase the Q-networks' output layer runs in float32 (module docstring), when it is the
+        # last step; its (weight, bias) positions in the lists above.
+        head_is_linear = isinstance(self.critic_layout.steps[-1], tuple)
+        self._float32_head = [indices[-2:] for indices in self._q_network_indices] if head_is_linear else []
 
     def _q_network_weights(self, parameters: Sequence[th.Tensor]) -> list[Weights]:
         """
@@ -623,7 +644,9 @@ class BatchedGradientPhase:
         low_precision = self.dtype != th.float32
         if low_precision:
             copies, target_copies = ComputeCopies(master, self.dtype, True), ComputeCopies(target_master, self.dtype, False)
-            compute, target_compute = copies.copies, target_copies.copies
+            compute, target_compute = list(copies.copies), list(target_copies.copies)
+            for position in (position for head in self._float32_head for position in head):
+                compute[position], target_compute[position] = master[position], target_master[position]
         else:
             compute, target_compute = master, target_master
         q_weights, target_q_weights = self._q_network_weights(compute), self._q_network_weights(target_compute)
@@ -641,13 +664,15 @@ class BatchedGradientPhase:
                 target_input = target_inputs[index]
                 # Clipped double-Q: the smallest target Q-value (of one network for CEM-DDPG).
                 next_q = reduce(th.minimum, [self.critic_layout.forward(w, target_input) for w in target_q_weights]).float()
+                # (float() and to(q_dtype) below: no-ops with a float32 output layer, casts without one)
                 target_q = rewards[index] + not_done_discounts[index] * next_q
                 mse_losses, grads = [], [th.empty(0)] * len(master)
                 for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
                     q_values, saved = self.critic_layout.forward_saving(weights, inputs[index])
                     q_values = q_values.float()
                     mse_losses.append(F.mse_loss(q_values, target_q))
-                    q_grad = th.ops.aten.mse_loss_backward(loss_grad, q_values, target_q, MEAN_REDUCTION).to(self.dtype)
+                    q_grad = th.ops.aten.mse_loss_backward(loss_grad, q_values, target_q, MEAN_REDUCTION)
+                    q_grad = to_dtype_of(q_grad, weights[-1][0])
                     for position, grad in zip(indices, self.critic_layout.backward(weights, saved, q_grad)[0], strict=True):
                         grads[position] = grad
                 if low_precision:
@@ -695,18 +720,21 @@ class BatchedGradientPhase:
         optimizer = optimizer_class(stacked, **optimizer_kwargs)
         optimizer_step = FusedAdamStep(optimizer)
         # Frozen critic: no weight gradients are computed, only gradients with respect to the actions.
-        critic_weights = [(w.to(self.dtype), b.to(self.dtype)) for w, b in module_weights(self.critic.q_networks[0])]
+        critic_weights = module_weights(self.critic.q_networks[0])
+        critic_weights = cast_weights(critic_weights[:-1], self.dtype) + (
+            critic_weights[-1:] if self._float32_head else cast_weights(critic_weights[-1:], self.dtype)
+        )
         # d(sum of the individuals' losses)/d(each Q-value) is -1 / batch_size (loss: -Q1 averaged over the
         # minibatch); the individuals do not share parameters, so each one gets its own gradient. Computed as
-        # autograd does (the mean's backward divides in float32, then the cast back to the compute dtype).
+        # autograd does (the mean's backward divides in float32, then the cast to the output layer's dtype).
         batch_size = stream.batch_size
-        q_grad = th.full((n_individuals * batch_size, 1), -1.0).div_(batch_size).to(self.dtype)
+        q_grad = to_dtype_of(th.full((n_individuals * batch_size, 1), -1.0).div_(batch_size), critic_weights[-1][0])
         # The critic is frozen and the gradient of its output constant, so when its last step is a linear layer
         # the gradient of that layer's input is the same in every update: computed once (the same kernel).
         critic_grad, below_step = q_grad, None
         head = len(self.critic_layout.steps) - 1
         if isinstance(self.critic_layout.steps[head], tuple):
-            critic_grad, below_step = th.mm(q_grad, critic_weights[-1][0]), head
+            critic_grad, below_step = th.mm(q_grad, critic_weights[-1][0]).to(self.dtype), head
         q_values_per_update = []
         with optimizer_step:  # brings the Adam step counts up to date at the end
             for update in range(n_updates):

@@ -86,6 +86,11 @@ def test_bfloat16_updates_stay_close_to_float32_ones():
     assert np.max(np.abs(first - second)) < 0.05
 
 
+def bfloat16_but_the_output_layer(weights):
+    """A Q-network's (weight, bias) pairs as the bf16 phases use them: cast to bf16 but the float32 output layer."""
+    return cast_weights(weights[:-1], th.bfloat16) + weights[-1:]
+
+
 def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, minibatches):
     """The plain formulation of the batched bf16 critic update: every weight cast inside autograd, each update."""
     phase, critic, critic_target = model._batched_phase, model.critic, model.critic_target
@@ -97,14 +102,13 @@ def bfloat16_critic_updates_through_differentiable_casts(model, target_actor, mi
             noise = (th.randn(len(obs), actions.shape[1]) * phase.target_policy_noise).clamp(-0.5, 0.5)
             next_actions = (phase.actor_layout.forward(actor, next_obs.to(bf16)).float() + noise).clamp(-1, 1)
             target_input = th.cat([next_obs, next_actions], dim=1).to(bf16)
-            next_q = th.cat(
-                [layout.forward(cast_weights(module_weights(q), bf16), target_input) for q in critic_target.q_networks], 1
-            )
+            targets = [bfloat16_but_the_output_layer(module_weights(q)) for q in critic_target.q_networks]
+            next_q = th.cat([layout.forward(weights, target_input) for weights in targets], 1)
             next_q = next_q.float().min(dim=1, keepdim=True).values
             target_q = minibatches.rewards[index] + (1 - minibatches.dones[index]) * model.gamma * next_q
         current_input = th.cat([obs, actions], dim=1).to(bf16)
         loss = sum(
-            F.mse_loss(layout.forward(cast_weights(module_weights(q), bf16), current_input).float(), target_q)
+            F.mse_loss(layout.forward(bfloat16_but_the_output_layer(module_weights(q)), current_input), target_q)
             for q in critic.q_networks
         )
         critic.optimizer.zero_grad()
@@ -146,7 +150,7 @@ def bfloat16_actor_updates_through_differentiable_casts(model, individuals, mini
     ]
     weights = list(zip(stacked[::2], stacked[1::2], strict=True))
     optimizer = th.optim.Adam(stacked, lr=1e-3, fused=True)
-    critic = cast_weights([(w.detach(), b.detach()) for w, b in module_weights(model.critic.q_networks[0])], bf16)
+    critic = bfloat16_but_the_output_layer([(w.detach(), b.detach()) for w, b in module_weights(model.critic.q_networks[0])])
     for obs in minibatch_obs:
         actions = phase.actor_layout.stacked_forward(cast_weights(weights, bf16), obs.to(bf16), transposed=True)
         q_input = th.cat([obs.to(bf16), actions], dim=2).view(-1, obs.shape[2] + actions.shape[2])
@@ -326,6 +330,28 @@ def test_mlp_backward_by_hand_equals_autograd_bitwise(stacked, dtype, hidden_act
     assert th.equal(from_below, expected_input_grad)
     with pytest.raises(ValueError, match="below_step=4"):
         layout.backward(weights, saved, head_input_grad, stacked=stacked, below_step=below)
+
+
+def test_mlp_with_a_float32_output_layer_after_bf16_ones_equals_autograd_bitwise():
+    # The bf16 phases keep the critics' output layer in float32 (Q-values of ~1000 would be rounded to multiples
+    # of 4-8 in bf16): its input is cast up, its output and weight gradients are float32, and the gradient it
+    # hands down is cast back to bf16 for the layers below, as autograd does through the cast.
+    generator = th.Generator().manual_seed(1)
+    net = nn.Sequential(nn.Linear(6, 16), nn.ReLU(), nn.Linear(16, 12), nn.ReLU(), nn.Linear(12, 1))
+    layout = MlpLayout(net)
+    weights = [(w[0], b[0]) for w, b in layout.unflatten(th.randn(1, layout.n_params, generator=generator))]
+    weights = cast_weights(weights[:-1], th.bfloat16) + weights[-1:]
+    x = th.randn(10, 6, generator=generator).to(th.bfloat16)
+    output_grad = th.randn(10, 1, generator=generator)
+    expected_output, expected_grads, expected_input_grad = autograd_gradients(layout, weights, x, output_grad, False)
+    output, saved = layout.forward_saving(weights, x)
+    assert output.dtype == th.float32 and th.equal(output, expected_output)
+    assert th.equal(layout.forward(weights, x), expected_output)
+    grads, input_grad = layout.backward(weights, saved, output_grad, input_grad=True)
+    assert [grad.dtype for grad in grads] == [th.bfloat16] * 4 + [th.float32] * 2
+    for mine, theirs in zip(grads, expected_grads, strict=True):
+        assert mine.dtype == theirs.dtype and th.equal(mine, theirs)
+    assert input_grad.dtype == th.bfloat16 and th.equal(input_grad, expected_input_grad)
 
 
 @pytest.mark.parametrize("dtype", [th.bfloat16, th.float16])
