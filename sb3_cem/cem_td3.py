@@ -197,8 +197,8 @@ class CEMTD3(OffPolicyAlgorithm):
         ``i`` sees it after ``i + 1`` blocks. With ``n_grad=1`` both do the same arithmetic. The batched
         schedule needs an MLP policy (``MlpPolicy``, Linear layers and element-wise activations).
     :param update_dtype: ``"float32"``, or ``"bfloat16"`` for the network arithmetic of the batched
-        schedule's updates (matmuls and activations in bf16; master weights, losses, Adam state and soft
-        updates in float32)
+        schedule's updates (matmuls and activations in bf16; the critics' output layer, master weights, losses,
+        Adam state and soft updates in float32)
     :param matmul_precision: ``torch.set_float32_matmul_precision`` in effect during the gradient steps (and
         restored after them), with either schedule. ``"highest"`` (default) is plain float32; on a CPU with
         bf16 support, ``"medium"`` lets oneDNN compute the float32 matmuls in bf16 (inputs rounded to bf16,
