@@ -19,8 +19,9 @@ Sapphire Rapids) while the master weights, the losses, the Adam state and the so
 the trained weights are kept as bf16 copies between updates (``ComputeCopies``), the networks that do not change
 in a phase are cast once per phase. The critics' output layer stays float32 (from the bf16 activations): bf16
 keeps 8 significant bits, so Q-values of ~1000 (the quadruped's) would be rounded to multiples of 4 or 8 and every
-TD error below that lost; a float32 300 -> 1 layer is also faster than a bf16 one (tiny oneDNN bf16 calls cost
-20-30 us, float32 ones 4-9 us; ad hoc, one thread, issue 6 notes).
+TD error below that lost (on the quadruped at 400-300 the all-bf16 path learned below the float32 reference's seed
+spread, and inside it with this: ``benchmarks/results/fast_path_quality_bf16_output_layer/``). Its cost, mostly the
+casts of the activations into it: ~2-3% of CEM-TD3's env steps per second in the throughput benchmark.
 """
 
 import copy
@@ -664,7 +665,7 @@ class BatchedGradientPhase:
                 target_input = target_inputs[index]
                 # Clipped double-Q: the smallest target Q-value (of one network for CEM-DDPG).
                 next_q = reduce(th.minimum, [self.critic_layout.forward(w, target_input) for w in target_q_weights]).float()
-                # (float() and to(q_dtype) below: no-ops with a float32 output layer, casts without one)
+                # (.float() and to_dtype_of here and below: no-ops with a float32 output layer, casts with a bf16 one)
                 target_q = rewards[index] + not_done_discounts[index] * next_q
                 mse_losses, grads = [], [th.empty(0)] * len(master)
                 for weights, indices in zip(q_weights, self._q_network_indices, strict=True):
