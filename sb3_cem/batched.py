@@ -18,10 +18,11 @@ With ``dtype=torch.bfloat16`` the network arithmetic (matmuls, activations) runs
 Sapphire Rapids) while the master weights, the losses, the Adam state and the soft updates stay float32:
 the trained weights are kept as bf16 copies between updates (``ComputeCopies``), the networks that do not change
 in a phase are cast once per phase. The critics' output layer stays float32 (from the bf16 activations): bf16
-keeps 8 significant bits, so Q-values of ~1000 (the quadruped's) would be rounded to multiples of 4 or 8 and every
-TD error below that lost (on the quadruped at 400-300 the all-bf16 path learned below the float32 reference's seed
-spread, and inside it with this: ``benchmarks/results/fast_path_quality_bf16_output_layer/``). Its cost, mostly the
-casts of the activations into it: ~2-3% of CEM-TD3's env steps per second in the throughput benchmark.
+keeps 8 significant bits, so Q-values in the hundreds to thousands (the quadruped's) would be rounded to
+multiples of 2-8, every TD error below that lost (on the quadruped at 400-300 the all-bf16 path learned below
+the float32 reference's seed spread, and inside it with this: ``benchmarks/results/fast_path_quality_bf16_output_layer/``).
+Its cost, mostly the casts of the activations into it: ~2-3% of CEM-TD3's env steps per second in the throughput
+benchmark.
 """
 
 import copy

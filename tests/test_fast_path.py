@@ -333,8 +333,8 @@ def test_mlp_backward_by_hand_equals_autograd_bitwise(stacked, dtype, hidden_act
 
 
 def test_mlp_with_a_float32_output_layer_after_bf16_ones_equals_autograd_bitwise():
-    # The bf16 phases keep the critics' output layer in float32 (Q-values of ~1000 would be rounded to multiples
-    # of 4-8 in bf16): its input is cast up, its output and weight gradients are float32, and the gradient it
+    # The bf16 phases keep the critics' output layer in float32 (Q-values in the thousands would be rounded to
+    # multiples of 8 in bf16): its input is cast up, its output and weight gradients are float32, and the gradient it
     # hands down is cast back to bf16 for the layers below, as autograd does through the cast.
     generator = th.Generator().manual_seed(1)
     net = nn.Sequential(nn.Linear(6, 16), nn.ReLU(), nn.Linear(16, 12), nn.ReLU(), nn.Linear(12, 1))

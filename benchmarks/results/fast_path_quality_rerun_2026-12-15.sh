@@ -28,7 +28,7 @@ python benchmarks/fast_path_quality.py --net-arch 400 300 --paths batched_fp32 b
 PYTHONPATH=/work/old python benchmarks/fast_path_quality.py --net-arch 400 300 --envs QuadrupedFlat-v0 --paths batched_fp32 batched_bf16 --seeds 3 4 --out /work/logs/q400b
 # Those batched_bf16 runs (all layers in bf16, the code up to 056659c) are kept in fast_path_quality_bf16_output_layer/:
 # on the quadruped at 400-300 their mean fell below the sequential spread. Commit e41600d then kept the critics'
-# output layer in float32 (bf16 rounds Q-values of ~1000 to multiples of 4-8), which changes only the bf16 path
+# output layer in float32 (bf16 rounds Q-values in the hundreds to thousands to multiples of 2-8), which changes only the bf16 path
 # (batched fp32 and medium compute in float32: no cast is inserted there); the batched_bf16 rows of the reports
 # are this code's, in fresh copies of the sequential-only files (q64_head, q400_head), merged into the reports:
 python benchmarks/fast_path_quality.py --paths batched_bf16 --seeds 0 1 2 --out /work/logs/q64_head
