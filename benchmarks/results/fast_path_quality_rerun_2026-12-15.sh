@@ -9,6 +9,15 @@
 # reference).
 . /work/venv/bin/activate
 cd /work/main
+# The one-seed reruns that showed it (each into an empty folder; compare final_return with the 2026-12-13/14 file):
+python benchmarks/fast_path_quality.py --envs Pendulum-v1 --paths sequential_fp32 --seeds 0 --out /work/logs/q_seqcheck
+python benchmarks/fast_path_quality.py --envs Pendulum-v1 --paths batched_fp32 --seeds 0 --out /work/logs/q_fp32check
+python benchmarks/fast_path_quality.py --envs Pendulum-v1 QuadrupedFlat-v0 --paths batched_bf16 --seeds 0 1 2 --out /work/logs/q_repro64
+# The bisection (good: batched_fp32 seed 0 gives the old -131.95706990000002), in a worktree /work/bisect, the
+# package from there via PYTHONPATH: first differing commit 441a3e3.
+#   git worktree add /work/bisect 7351528 && cd /work/bisect && git bisect start 94a91ed 7351528 && git bisect run T
+# with T: cd /work/main && PYTHONPATH=/work/bisect python benchmarks/fast_path_quality.py --envs Pendulum-v1
+#   --paths batched_fp32 --seeds 0 --out $(mktemp -d), then exit 0 when its final_return equals the old one.
 python - <<'PY'
 import json, pathlib
 for src, dst in [("benchmarks/results/fast_path_quality_2026-12-14/fast_path_quality.json", "/work/logs/q64"),
