@@ -123,6 +123,18 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
             "pop_size": 5,
         },
     ),
+    # the same, deploying the fitter of the CEM mean and the learner by training fitness (ERL's champion)
+    "learner_steps_pop5_deploy": (
+        "cem_td3",
+        {
+            "policy_kwargs": LAYER_NORM_NETS,
+            **ONLINE_LEARNER,
+            "learner_episodes": 0,
+            "learner_steps": 5_000,
+            "pop_size": 5,
+            "deploy": "mean_or_learner",
+        },
+    ),
     # SB3's TD3 with the learner's networks (tanh actor, layer-normalised leaky-ReLU critic): the control that
     # tells a network effect from the hybrid's
     "td3_ln": ("td3", {"policy": "SplitActivationMlpPolicy", "policy_kwargs": LAYER_NORM_NETS}),
@@ -190,7 +202,10 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, threads: 
     evaluation = {
         env_id: summarize(evaluate_env(model, env_id, eval_episodes, 0, env_kwargs=spec.env_kwargs)) for env_id in test_envs
     }
-    learner = best = None
+    learner = best = mean = None
+    if spec.hyperparams.get("deploy", "mean") != "mean":
+        # the CEM mean on its own, when the model deploys something else
+        mean = summarize(evaluate_env(model.mean_policy(), spec.env_id, eval_episodes, 0, env_kwargs=spec.env_kwargs))
     if spec.hyperparams.get("rl_learner"):
         # the persistent learner on its own (what TD3 inside the hybrid has learnt), on the training terrain
         learner = summarize(evaluate_env(model.learner_policy(), spec.env_id, eval_episodes, 0, env_kwargs=spec.env_kwargs))
@@ -209,6 +224,7 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, threads: 
         "evaluation": evaluation,
         "learner_evaluation": learner,
         "best_individual_evaluation": best,
+        "mean_evaluation": mean,
         "elites": generation_diagnostics(run_dir) if spec.algo.startswith("cem_") else None,
         "curve": state["curve"],
         "wall_seconds": state["train_seconds"],
@@ -254,7 +270,7 @@ def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str) -> t
         lines[-1] += f" {metrics} |" if metrics else ""
         lines[-1] += (
             " gradient generations with a gradient actor in the elite | Q of the mean actor's s0: max / last / realised"
-            " | learner alone, mean reward"
+            " | CEM mean alone, mean reward | learner alone, mean reward"
             " | best individual, mean reward | hours/run |"
         )
         lines.append("|" + "---|" * (lines[-1].count("|") - 1))
@@ -278,6 +294,8 @@ def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str) -> t
                 if r["elites"]
             ]
             row.append(" / ".join(fmt(float(np.mean(column))) for column in zip(*critic, strict=True)) if critic else "")
+            mean = [r["mean_evaluation"]["reward"]["mean"] for r in runs if r.get("mean_evaluation")]
+            row.append(fmt(float(np.mean(mean))) if mean else "")
             learner = [r["learner_evaluation"]["reward"]["mean"] for r in runs if r.get("learner_evaluation")]
             row.append(fmt(float(np.mean(learner))) if learner else "")
             best = [r["best_individual_evaluation"]["reward"]["mean"] for r in runs if r.get("best_individual_evaluation")]
@@ -290,6 +308,7 @@ def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str) -> t
                 "iqm": {test: iqm[test][config] for test in test_envs},
                 "per_run_mean_reward": {test: [r["evaluation"][test]["reward"]["mean"] for r in runs] for test in test_envs},
                 "elite_share": shares,
+                "mean_alone_mean_reward": mean,
                 "learner_alone_mean_reward": learner,
                 "best_individual_mean_reward": best,
             }

@@ -27,6 +27,7 @@ from sb3_cem.batched import (
     warn_if_bf16_is_emulated,
 )
 from sb3_cem.checks import check_cem_rl_arguments, refuse_rollout_arguments
+from sb3_cem.deployment import DeployedActor, check_deploy
 from sb3_cem.diagnostics import (
     dead_unit_fraction,
     gradient_elite_count,
@@ -44,7 +45,7 @@ from sb3_cem.sep_cem import SepCEM
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
 
-class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, OffPolicyAlgorithm):
+class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, PopulationEvaluation, OffPolicyAlgorithm):
     """
     CEM-TD3: the cross-entropy method combined with TD3 (CEM-RL).
 
@@ -60,8 +61,9 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
     replay buffer, fitness is the mean episode return and the distribution is updated from it.
 
     ``self.actor`` (and therefore ``predict()``, ``EvalCallback`` and ``self.policy.save()``) is the CEM
-    mean actor, what CEM-RL reports; the best individual seen so far is kept in ``best_individual`` and is
-    available through ``best_policy()`` and ``predict(..., use_best_individual=True)``.
+    mean actor, what CEM-RL reports (with ``deploy="mean_or_learner"``, the fitter of the mean and the learner;
+    ``mean_policy()`` is the mean's in any case); the best individual seen so far is kept in ``best_individual``
+    and is available through ``best_policy()`` and ``predict(..., use_best_individual=True)``.
 
     The defaults reproduce the reference code run with ``--use_td3``: two critics with clipped double-Q,
     target policy smoothing (0.2, clipped at 0.5), no policy delay (the reference parses ``policy_freq``
@@ -160,6 +162,11 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         ``steps`` updates before each gradient generation (ERL's schedule), or ``"online"``, one update per env step
         of the rollouts once ``learning_starts`` steps are stored, TD3's own schedule; its exploration entries then
         act with its latest weights
+    :param deploy: the actor behind ``predict()`` (``sb3_cem.deployment``): ``"mean"``, the CEM mean (the
+        reference), or ``"mean_or_learner"`` (with ``rl_learner``): after each gradient generation, the learner as it
+        was evaluated when its fitness beat the CEM mean's in the same generation, else the CEM mean. The mean is then
+        run as one more entry of every gradient generation (``n_eval_episodes`` episodes, with ``rollout_noise``),
+        stored and counted, not told to the CEM
     :param rollout_noise: std of Gaussian noise on every individual's actions while it is scored (0: the
         reference's noise-free fitness): broader replay data, and fitness of the noisy policy
     :param actor_learning_rate: the Adam learning rate of the improved actors and of the learner; None: the
@@ -242,6 +249,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         learner_steps: int = 0,
         learner_noise: float = 0.1,
         learner_updates: str = "generation",
+        deploy: str = "mean",
         rollout_noise: float = 0.0,
         actor_learning_rate: float | None = None,
         episode_step_limit: int = 100_000,
@@ -265,6 +273,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         action_noise: Any = None,
     ):
         refuse_rollout_arguments(train_freq=train_freq, gradient_steps=gradient_steps, action_noise=action_noise)
+        check_deploy(deploy, rl_learner)
         check_cem_rl_arguments(
             pop_size=pop_size,
             n_grad=n_grad,
@@ -351,6 +360,9 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         self.learner_noise = float(learner_noise)
         self.learner_updates = learner_updates
         self._n_online_learner_updates = 0
+        self.deploy = deploy
+        # whether the actor is the learner (deploy="mean_or_learner") since the last gradient generation
+        self.deployed_learner = False
         self.rollout_noise = float(rollout_noise)
         self.actor_learning_rate = actor_learning_rate
         self.episode_step_limit = episode_step_limit
@@ -519,20 +531,23 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
                 gradient_stats.update(self._improve_by_gradient(population))
             self._check_finite(population, generation, "a population member after gradient steps")
 
-        entries, noise = self._rollout_entries(population, gradient_generation)
+        evaluated_mean = self.cem.mean.astype(np.float32) if self._evaluates_mean(gradient_generation) else None
+        entries, noise = self._rollout_entries(population, gradient_generation, evaluated_mean)
+        first_learner_entry = len(population) + (evaluated_mean is not None)
         if self.rl_learner and self.learner_updates == "online":
             # the learner's exploration entries act with its latest weights, as it learns during the rollouts
-            self._live_entries = {index: self.learner_actor for index in range(len(population), len(entries))}
+            self._live_entries = {index: self.learner_actor for index in range(first_learner_entry, len(entries))}
         callback.on_rollout_start()
         result = self._evaluate_population(entries, callback, noise)
         if self.rl_learner and gradient_generation and self.learner_steps > 0 and result.completed:
-            result = self._explore_with_learner(result, len(population), callback)
+            result = self._explore_with_learner(result, first_learner_entry, callback)
         self._live_entries = {}
         if self.rl_learner and self.learner_updates == "online" and gradient_generation:
             gradient_stats.update(self._take_online_learner_losses())
         if not result.completed:
             return False
-        result = result.first(len(population))  # the learner's exploration episodes are not fitness
+        mean_fitness = result.fitness[len(population)] if evaluated_mean is not None else None
+        result = result.first(len(population))  # the mean's and the learner's exploration episodes are not fitness
         fitness = result.fitness
         self._check_finite(fitness, generation, "a fitness value")
 
@@ -548,20 +563,28 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
             # the learner (the last individual, when it was put in) is neither an improved sample nor a plain one
             samples = result.first(len(population) - 1) if self.rl_learner and gradient_stats else result
             self._record_diagnostics(samples, self.n_grad if gradient_stats else 0)
+        if mean_fitness is not None:  # after the diagnostics, which are about the mean actor
+            self._deploy_fitter(population[-1], float(fitness[-1]), float(mean_fitness))
         if self.cem.generation % log_interval == 0:
             self.dump_logs()  # SB3's: time and episode statistics, then everything recorded
         # The rollout ends with the generation: a callback saving here (sb3_cem.checkpoints) sees it complete.
         callback.on_rollout_end()
         return True
 
-    def _rollout_entries(self, population: np.ndarray, gradient_generation: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def _rollout_entries(
+        self, population: np.ndarray, gradient_generation: bool, evaluated_mean: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """
         :param population: the generation's individuals
         :param gradient_generation: whether the generation had gradient steps
-        :return: what to run this generation: the population, then (with ``rl_learner`` and ``learner_episodes``,
-            in gradient generations) the learner's exploration entries; and the noise std of each (None: no noise)
+        :param evaluated_mean: the CEM mean to run after the population (``deploy="mean_or_learner"``), or None
+        :return: what to run this generation: the population, the mean (when given), then (with ``rl_learner`` and
+            ``learner_episodes``, in gradient generations) the learner's exploration entries; and the noise std of
+            each (None: no noise)
         """
         learner_entries = self.learner_episodes if self.rl_learner and gradient_generation else 0
+        if evaluated_mean is not None:
+            population = np.concatenate([population, evaluated_mean[None]])
         if self.rollout_noise == 0 and learner_entries == 0:
             return population, None
         if learner_entries:
@@ -571,17 +594,20 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         ]
         return population, noise
 
-    def _explore_with_learner(self, result: PopulationResult, n_population: int, callback: BaseCallback) -> PopulationResult:
+    def _explore_with_learner(
+        self, result: PopulationResult, first_learner_entry: int, callback: BaseCallback
+    ) -> PopulationResult:
         """
         Run the learner's further noisy exploration episodes until its exploration this generation reaches
         ``learner_steps`` env steps (``learner_steps``), one entry at a time.
 
-        :param result: the generation's rollouts so far: the population, then the learner's exploration entries
-        :param n_population: how many of its entries are the population
+        :param result: the generation's rollouts so far: the population (and the mean), then the learner's
+            exploration entries
+        :param first_learner_entry: the index of the learner's first exploration entry in ``result``
         :param callback: callback called at every env step
         :return: ``result`` with the further entries appended (their steps counted)
         """
-        entry_steps = result.episode_lengths[n_population:] * self.n_eval_episodes
+        entry_steps = result.episode_lengths[first_learner_entry:] * self.n_eval_episodes
         explored = int(np.sum(entry_steps))
         while explored < self.learner_steps:
             if self.learner_updates == "online":
@@ -805,13 +831,13 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, PopulationEvaluation, Of
         use_best_individual: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """
-        Get the CEM mean actor's action (or the best individual's) from an observation.
+        Get the deployed actor's action (the CEM mean's, see ``deploy``), or the best individual's, from an observation.
 
         :param observation: the input observation
         :param state: unused (no recurrent policy)
         :param episode_start: unused (no recurrent policy)
         :param deterministic: unused, the actors are deterministic
-        :param use_best_individual: act with the best individual seen instead of the CEM mean
+        :param use_best_individual: act with the best individual seen instead of the deployed actor
         :return: the model's action and the next hidden state (None)
         """
         policy = self.best_policy() if use_best_individual else self.policy

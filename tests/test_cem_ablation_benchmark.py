@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIGS = ["td3", "reference", "learner"]
+CONFIGS = ["td3", "reference", "learner_steps_pop5_deploy"]
 
 
 def run_smoke(out: Path) -> subprocess.CompletedProcess:
@@ -23,16 +23,20 @@ def test_smoke_trains_every_config_tests_on_both_terrains_and_reports_elites(tmp
         assert row["runs"] == 2
         for test in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
             assert row["iqm"][test]["ci_low"] <= row["iqm"][test]["iqm"] <= row["iqm"][test]["ci_high"]
-    learner = json.loads((tmp_path / "runs" / "QuadrupedFlat-v0" / "learner" / "seed_0" / "result.json").read_text())
+    runs = tmp_path / "runs" / "QuadrupedFlat-v0"
+    learner = json.loads((runs / "learner_steps_pop5_deploy" / "seed_0" / "result.json").read_text())
     # the learner's runs have gradient generations (warm-up, then generations), counted from TensorBoard
     assert learner["elites"]["gradient_generations"] >= 1 and 0 <= learner["elites"]["share_with_gradient_elites"] <= 1
     assert learner["elites"]["q_estimate_max"] >= learner["elites"]["q_estimate_last"]
     assert learner["hyperparams_overrides"]["rl_learner"] is True and learner["learner_evaluation"]["episodes"] == 2
     assert learner["best_individual_evaluation"]["episodes"] == 2
+    # a model deploying something else than the mean has its mean tested on its own too; the others do not
+    assert learner["mean_evaluation"]["episodes"] == 2
+    assert json.loads((runs / "reference" / "seed_0" / "result.json").read_text())["mean_evaluation"] is None
     assert summary["rows"]["QuadrupedFlat-v0/td3"]["elite_share"] == []
     tables = (tmp_path / "tables.md").read_text()
     assert "| reference | cem_td3 | batched bfloat16 | 2 |" in tables
-    assert "| learner | cem_td3 | sequential float32 | 2 |" in tables
+    assert "| learner_steps_pop5_deploy | cem_td3 | sequential float32 | 2 |" in tables
     assert (tmp_path / "learning_curves_QuadrupedFlat-v0.png").stat().st_size > 1000
     # resumable: a second call finds every run done
     again = run_smoke(tmp_path)

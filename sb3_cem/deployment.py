@@ -1,0 +1,65 @@
+"""
+Which actor a CEM-RL model deploys: the one behind ``predict()``, ``EvalCallback`` and ``policy.save()``.
+
+The reference deploys the CEM mean. In our screening (benchmarks/README.md, "What makes CEM-TD3 learn") the
+persistent learner often walks where the mean only stands, so ``deploy="mean_or_learner"`` deploys the better of
+the two by training fitness, as ERL deploys its champion (Khadka & Tumer 2018): selection from data the training
+collected anyway, not from test episodes. The learner's fitness is its population entry's; for the mean's, every
+gradient generation also runs the CEM mean as an extra entry (scored like the individuals, stored and counted, not
+told to the CEM: it is not a sample of the distribution). A part of ``CEMTD3``.
+"""
+
+import numpy as np
+from stable_baselines3.td3.policies import TD3Policy
+
+DEPLOY_CHOICES = ("mean", "mean_or_learner")
+
+
+def check_deploy(deploy: str, rl_learner: bool) -> None:
+    """
+    :param deploy: one of ``DEPLOY_CHOICES``
+    :param rl_learner: whether the model keeps a persistent learner (``"mean_or_learner"`` needs one)
+    :raises ValueError: naming the value and what is allowed
+    """
+    if deploy not in DEPLOY_CHOICES:
+        raise ValueError(f"deploy must be one of {DEPLOY_CHOICES}, got {deploy!r}")
+    if deploy == "mean_or_learner" and not rl_learner:
+        raise ValueError("deploy='mean_or_learner' needs rl_learner=True (there is no learner to deploy)")
+
+
+class DeployedActor:
+    """
+    The deployment choice of ``CEMTD3`` (a mixin: it works on the algorithm's actor, CEM and logger).
+    """
+
+    def _evaluates_mean(self, gradient_generation: bool) -> bool:
+        """
+        :param gradient_generation: whether the generation has gradient steps (and so the learner in its population)
+        :return: whether this generation runs the CEM mean as an extra entry, to compare it with the learner
+        """
+        return self.deploy == "mean_or_learner" and gradient_generation
+
+    def _deploy_fitter(self, learner_parameters: np.ndarray, learner_fitness: float, mean_fitness: float) -> None:
+        """
+        Put the learner, as it was evaluated, in place of the mean actor when its fitness is higher than the
+        mean's of the same generation; otherwise the actor stays the CEM mean (just updated by ``tell``).
+
+        :param learner_parameters: the learner's flat parameters, as evaluated this generation
+        :param learner_fitness: its fitness
+        :param mean_fitness: the fitness of the CEM mean the generation was sampled from
+        """
+        deploy_learner = learner_fitness > mean_fitness
+        if deploy_learner:
+            self._set_actor_parameters(self.actor, learner_parameters)
+        self.deployed_learner = deploy_learner
+        self.logger.record("cem/mean_fitness", float(mean_fitness))
+        self.logger.record("cem/deployed_learner", int(deploy_learner))
+
+    def mean_policy(self) -> TD3Policy:
+        """
+        A copy of the policy whose actor is the CEM mean (what ``deploy="mean"`` acts with), to evaluate or save it
+        whatever is deployed.
+
+        :return: the policy, in eval mode
+        """
+        return self._policy_with_actor(self.cem.mean.astype(np.float32))

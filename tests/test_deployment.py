@@ -1,0 +1,126 @@
+"""deploy="mean_or_learner": the model acts with the fitter of the CEM mean and the learner, by training fitness."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from tiny_cem import (  # noqa: F401
+    ALGOS,
+    EPISODE_STEPS,
+    POP_SIZE,
+    actor_from,
+    env_action,
+    fixed_reset_pendulum,
+    make_model,
+    one_torch_thread,
+    replayed_return,
+)
+from torch.nn.utils import parameters_to_vector
+
+from sb3_cem import CEMTD3
+
+
+class AfterEachGeneration(BaseCallback):
+    """Keeps, at the end of every generation, the actor's parameters, the CEM mean and the learner's parameters."""
+
+    def __init__(self):
+        super().__init__()
+        self.records: list[dict[str, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.records.append(
+            {
+                "actor": parameters_to_vector(self.model.actor.parameters()).detach().numpy().copy(),
+                "mean": self.model.cem.mean.astype(np.float32),
+                "learner": self.model._learner_parameters(),
+            }
+        )
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(deploy="champion", rl_learner=True), "deploy must be one of ('mean', 'mean_or_learner'), got 'champion'"),
+        (dict(deploy="mean_or_learner"), "deploy='mean_or_learner' needs rl_learner=True"),
+    ],
+)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_deploy_is_checked(algo, kwargs, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        make_model(algo, n_grad=1, **kwargs)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_the_fitter_of_mean_and_learner_is_deployed_each_gradient_generation(algo):
+    model = make_model(algo, env=fixed_reset_pendulum(), rl_learner=True, n_grad=1, deploy="mean_or_learner", seed=0)
+    evaluated, means, choices = [], [], []
+    evaluate, tell, deploy = model._evaluate_population, model.cem.tell, model._deploy_fitter
+
+    def spy_evaluate(population, callback, noise=None):
+        evaluated.append(population.copy())
+        return evaluate(population, callback, noise)
+
+    def spy_tell(population, fitness):
+        means.append(model.cem.mean.astype(np.float32))  # the mean the generation was sampled from
+        return tell(population, fitness)
+
+    def spy_deploy(learner_parameters, learner_fitness, mean_fitness):
+        choices.append((learner_fitness, mean_fitness))
+        return deploy(learner_parameters, learner_fitness, mean_fitness)
+
+    model._evaluate_population, model.cem.tell, model._deploy_fitter = spy_evaluate, spy_tell, spy_deploy
+    after = AfterEachGeneration()
+    model.learn(6 * (POP_SIZE + 1) * EPISODE_STEPS, callback=after)
+
+    # the first generation (no gradient steps, no learner) runs the population only and deploys the mean
+    assert len(evaluated[0]) == POP_SIZE
+    np.testing.assert_array_equal(after.records[0]["actor"], after.records[0]["mean"])
+    generations = len(evaluated)
+    assert generations >= 6 and len(choices) == generations - 1
+    # every gradient generation runs the mean it was sampled from after the population, as one more episode
+    assert all(len(entries) == POP_SIZE + 1 for entries in evaluated[1:])
+    for entries, mean in zip(evaluated[1:], means[1:], strict=True):
+        np.testing.assert_array_equal(entries[POP_SIZE], mean)
+    assert model.num_timesteps == POP_SIZE * EPISODE_STEPS + (generations - 1) * (POP_SIZE + 1) * EPISODE_STEPS
+    deployed_learner = []
+    for entries, (learner_fitness, mean_fitness), record in zip(evaluated[1:], choices, after.records[1:], strict=True):
+        # the fitness compared is each one's own return, replayed by hand
+        assert learner_fitness == pytest.approx(replayed_return(model, entries[POP_SIZE - 1]), rel=1e-5)
+        assert mean_fitness == pytest.approx(replayed_return(model, entries[POP_SIZE]), rel=1e-5)
+        if learner_fitness > mean_fitness:
+            # the learner as evaluated (with generation updates it is not trained again before the next one)
+            np.testing.assert_array_equal(record["actor"], entries[POP_SIZE - 1])
+            np.testing.assert_array_equal(record["actor"], record["learner"])
+        else:
+            np.testing.assert_array_equal(record["actor"], record["mean"])
+        deployed_learner.append(learner_fitness > mean_fitness)
+    assert any(deployed_learner) and not all(deployed_learner)  # both outcomes were checked
+    assert model.deployed_learner == deployed_learner[-1]
+    observation = model.env.reset()
+    np.testing.assert_array_equal(model.predict(observation)[0], model.policy.predict(observation)[0])
+
+
+def test_a_saved_model_acts_with_the_deployed_learner_and_mean_policy_with_the_mean(tmp_path):
+    model = make_model(CEMTD3, env=fixed_reset_pendulum(), rl_learner=True, n_grad=1, deploy="mean_or_learner", seed=0)
+    model.learn(6 * (POP_SIZE + 1) * EPISODE_STEPS)
+    actor = parameters_to_vector(model.actor.parameters()).detach().numpy()
+    assert model.deployed_learner and not np.array_equal(actor, model.cem.mean.astype(np.float32))
+    model.save(tmp_path / "model.zip")
+    loaded = CEMTD3.load(tmp_path / "model.zip")
+    assert loaded.deploy == "mean_or_learner" and loaded.deployed_learner == model.deployed_learner
+    np.testing.assert_array_equal(parameters_to_vector(loaded.actor.parameters()).detach().numpy(), actor)
+    observation = model.env.reset()
+    expected = env_action(actor_from(model, model.cem.mean), observation, model.action_space)
+    np.testing.assert_allclose(loaded.mean_policy().predict(observation)[0], expected, rtol=1e-6)
+    assert not np.allclose(loaded.predict(observation)[0], expected)
+
+
+def test_deploying_the_mean_runs_no_extra_entry():
+    model = make_model(CEMTD3, rl_learner=True, n_grad=1)
+    model.learn(3 * POP_SIZE * EPISODE_STEPS)
+    assert model.num_timesteps == 3 * POP_SIZE * EPISODE_STEPS
+    np.testing.assert_array_equal(
+        parameters_to_vector(model.actor.parameters()).detach().numpy(), model.cem.mean.astype(np.float32)
+    )
