@@ -135,6 +135,19 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
             "deploy": "mean_or_learner",
         },
     ),
+    # the same, and the CEM mean moves onto the learner whenever it beats the mean (ERL's migration)
+    "learner_steps_pop5_migrate": (
+        "cem_td3",
+        {
+            "policy_kwargs": LAYER_NORM_NETS,
+            **ONLINE_LEARNER,
+            "learner_episodes": 0,
+            "learner_steps": 5_000,
+            "pop_size": 5,
+            "deploy": "mean_or_learner",
+            "learner_migration": True,
+        },
+    ),
     # SB3's TD3 with the learner's networks (tanh actor, layer-normalised leaky-ReLU critic): the control that
     # tells a network effect from the hybrid's
     "td3_ln": ("td3", {"policy": "SplitActivationMlpPolicy", "policy_kwargs": LAYER_NORM_NETS}),

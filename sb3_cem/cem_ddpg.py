@@ -54,6 +54,7 @@ class CEMDDPG(CEMTD3):
     :param learner_noise: the noise std of those, see ``CEMTD3``
     :param learner_updates: ``"generation"`` (a block per generation) or ``"online"`` (per env step), see ``CEMTD3``
     :param deploy: the actor behind ``predict()``: ``"mean"`` or ``"mean_or_learner"``, see ``CEMTD3``
+    :param learner_migration: whether the CEM mean moves onto the learner when it beats the mean, see ``CEMTD3``
     :param rollout_noise: noise std on every individual's actions while it is scored, see ``CEMTD3``
     :param actor_learning_rate: the improved actors' and the learner's learning rate (None: ``learning_rate``)
     :param episode_step_limit: steps after which an individual's unfinished episode raises, see ``CEMTD3``
@@ -108,6 +109,7 @@ class CEMDDPG(CEMTD3):
         learner_noise: float = 0.1,
         learner_updates: str = "generation",
         deploy: str = "mean",
+        learner_migration: bool = False,
         rollout_noise: float = 0.0,
         actor_learning_rate: float | None = None,
         episode_step_limit: int = 100_000,
@@ -158,6 +160,7 @@ class CEMDDPG(CEMTD3):
             learner_noise=learner_noise,
             learner_updates=learner_updates,
             deploy=deploy,
+            learner_migration=learner_migration,
             rollout_noise=rollout_noise,
             actor_learning_rate=actor_learning_rate,
             episode_step_limit=episode_step_limit,

@@ -167,6 +167,9 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         was evaluated when its fitness beat the CEM mean's in the same generation, else the CEM mean. The mean is then
         run as one more entry of every gradient generation (``n_eval_episodes`` episodes, with ``rollout_noise``),
         stored and counted, not told to the CEM
+    :param learner_migration: with ``rl_learner``, ERL's migration made for a distribution: after each gradient
+        generation in which the learner, as evaluated, beat the CEM mean it was sampled around (the mean run as with
+        ``deploy="mean_or_learner"``), the CEM mean moves onto the learner, its variance kept
     :param rollout_noise: std of Gaussian noise on every individual's actions while it is scored (0: the
         reference's noise-free fitness): broader replay data, and fitness of the noisy policy
     :param actor_learning_rate: the Adam learning rate of the improved actors and of the learner; None: the
@@ -250,6 +253,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         learner_noise: float = 0.1,
         learner_updates: str = "generation",
         deploy: str = "mean",
+        learner_migration: bool = False,
         rollout_noise: float = 0.0,
         actor_learning_rate: float | None = None,
         episode_step_limit: int = 100_000,
@@ -273,7 +277,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         action_noise: Any = None,
     ):
         refuse_rollout_arguments(train_freq=train_freq, gradient_steps=gradient_steps, action_noise=action_noise)
-        check_deploy(deploy, rl_learner)
+        check_deploy(deploy, rl_learner, learner_migration)
         check_cem_rl_arguments(
             pop_size=pop_size,
             n_grad=n_grad,
@@ -361,7 +365,9 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         self.learner_updates = learner_updates
         self._n_online_learner_updates = 0
         self.deploy = deploy
-        # whether the actor is the learner (deploy="mean_or_learner") since the last gradient generation
+        self.learner_migration = bool(learner_migration)
+        # whether the actor is the learner (deploy="mean_or_learner", or the mean migrated onto it) since the last
+        # gradient generation
         self.deployed_learner = False
         self.rollout_noise = float(rollout_noise)
         self.actor_learning_rate = actor_learning_rate
@@ -564,7 +570,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
             samples = result.first(len(population) - 1) if self.rl_learner and gradient_stats else result
             self._record_diagnostics(samples, self.n_grad if gradient_stats else 0)
         if mean_fitness is not None:  # after the diagnostics, which are about the mean actor
-            self._deploy_fitter(population[-1], float(fitness[-1]), float(mean_fitness))
+            self._compare_mean_and_learner(population[-1], float(fitness[-1]), float(mean_fitness))
         if self.cem.generation % log_interval == 0:
             self.dump_logs()  # SB3's: time and episode statistics, then everything recorded
         # The rollout ends with the generation: a callback saving here (sb3_cem.checkpoints) sees it complete.

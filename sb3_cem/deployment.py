@@ -6,7 +6,11 @@ persistent learner often walks where the mean only stands, so ``deploy="mean_or_
 the two by training fitness, as ERL deploys its champion (Khadka & Tumer 2018): selection from data the training
 collected anyway, not from test episodes. The learner's fitness is its population entry's; for the mean's, every
 gradient generation also runs the CEM mean as an extra entry (scored like the individuals, stored and counted, not
-told to the CEM: it is not a sample of the distribution). A part of ``CEMTD3``.
+told to the CEM: it is not a sample of the distribution).
+
+``learner_migration=True`` goes one step further, ERL's migration (the RL actor copied into the population) made
+for a distribution: when the learner beats the mean, the CEM mean moves onto the learner (its variance kept), so
+that the next generations search around it. A part of ``CEMTD3``.
 """
 
 import numpy as np
@@ -15,16 +19,21 @@ from stable_baselines3.td3.policies import TD3Policy
 DEPLOY_CHOICES = ("mean", "mean_or_learner")
 
 
-def check_deploy(deploy: str, rl_learner: bool) -> None:
+def check_deploy(deploy: str, rl_learner: bool, learner_migration: bool = False) -> None:
     """
     :param deploy: one of ``DEPLOY_CHOICES``
     :param rl_learner: whether the model keeps a persistent learner (``"mean_or_learner"`` needs one)
+    :param learner_migration: a bool; True needs ``rl_learner``
     :raises ValueError: naming the value and what is allowed
     """
     if deploy not in DEPLOY_CHOICES:
         raise ValueError(f"deploy must be one of {DEPLOY_CHOICES}, got {deploy!r}")
     if deploy == "mean_or_learner" and not rl_learner:
         raise ValueError("deploy='mean_or_learner' needs rl_learner=True (there is no learner to deploy)")
+    if not isinstance(learner_migration, bool | np.bool_):
+        raise ValueError(f"learner_migration must be True or False, got {learner_migration!r}")
+    if learner_migration and not rl_learner:
+        raise ValueError("learner_migration=True needs rl_learner=True (there is no learner to migrate)")
 
 
 class DeployedActor:
@@ -37,23 +46,31 @@ class DeployedActor:
         :param gradient_generation: whether the generation has gradient steps (and so the learner in its population)
         :return: whether this generation runs the CEM mean as an extra entry, to compare it with the learner
         """
-        return self.deploy == "mean_or_learner" and gradient_generation
+        return (self.deploy == "mean_or_learner" or self.learner_migration) and gradient_generation
 
-    def _deploy_fitter(self, learner_parameters: np.ndarray, learner_fitness: float, mean_fitness: float) -> None:
+    def _compare_mean_and_learner(self, learner_parameters: np.ndarray, learner_fitness: float, mean_fitness: float) -> None:
         """
-        Put the learner, as it was evaluated, in place of the mean actor when its fitness is higher than the
-        mean's of the same generation; otherwise the actor stays the CEM mean (just updated by ``tell``).
+        When the learner's fitness is higher than the mean's of the same generation: with ``learner_migration``,
+        move the CEM mean (just updated by ``tell``) onto the learner as it was evaluated; with
+        ``deploy="mean_or_learner"``, put that learner in place of the mean actor. Otherwise the actor stays the
+        CEM mean.
 
         :param learner_parameters: the learner's flat parameters, as evaluated this generation
         :param learner_fitness: its fitness
         :param mean_fitness: the fitness of the CEM mean the generation was sampled from
         """
-        deploy_learner = learner_fitness > mean_fitness
-        if deploy_learner:
+        learner_wins = learner_fitness > mean_fitness
+        if learner_wins and self.learner_migration:
+            self.cem.mean = learner_parameters.astype(np.float64)
+            self._set_actor_parameters(self.actor, self.cem.mean)
+        if learner_wins and self.deploy == "mean_or_learner":
             self._set_actor_parameters(self.actor, learner_parameters)
-        self.deployed_learner = deploy_learner
+        self.deployed_learner = bool(learner_wins and (self.deploy == "mean_or_learner" or self.learner_migration))
         self.logger.record("cem/mean_fitness", float(mean_fitness))
-        self.logger.record("cem/deployed_learner", int(deploy_learner))
+        if self.deploy == "mean_or_learner":
+            self.logger.record("cem/deployed_learner", int(learner_wins))
+        if self.learner_migration:
+            self.logger.record("cem/learner_migrated", int(learner_wins))
 
     def mean_policy(self) -> TD3Policy:
         """

@@ -16,7 +16,7 @@ from tiny_cem import (  # noqa: F401
 )
 from torch.nn.utils import parameters_to_vector
 
-from sb3_cem import CEMTD3
+from sb3_cem import CEMDDPG, CEMTD3
 
 
 class AfterEachGeneration(BaseCallback):
@@ -52,52 +52,78 @@ def test_deploy_is_checked(algo, kwargs, message):
         make_model(algo, n_grad=1, **kwargs)
 
 
-@pytest.mark.parametrize("algo", ALGOS)
-def test_the_fitter_of_mean_and_learner_is_deployed_each_gradient_generation(algo):
-    model = make_model(algo, env=fixed_reset_pendulum(), rl_learner=True, n_grad=1, deploy="mean_or_learner", seed=0)
-    evaluated, means, choices = [], [], []
-    evaluate, tell, deploy = model._evaluate_population, model.cem.tell, model._deploy_fitter
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(learner_migration=True), "learner_migration=True needs rl_learner=True"),
+        (dict(learner_migration="yes", rl_learner=True), "learner_migration must be True or False, got 'yes'"),
+    ],
+)
+def test_learner_migration_is_checked(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_model(CEMTD3, n_grad=1, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "algo, option",
+    [
+        (CEMTD3, dict(deploy="mean_or_learner")),
+        (CEMDDPG, dict(deploy="mean_or_learner")),
+        (CEMTD3, dict(learner_migration=True)),
+    ],
+)
+def test_each_gradient_generation_compares_mean_and_learner_and_deploys_or_migrates_the_fitter(algo, option):
+    model = make_model(algo, env=fixed_reset_pendulum(), rl_learner=True, n_grad=1, seed=0, **option)
+    evaluated, sampled_means, told_means, choices = [], [], [], []
+    evaluate, tell, compare = model._evaluate_population, model.cem.tell, model._compare_mean_and_learner
 
     def spy_evaluate(population, callback, noise=None):
         evaluated.append(population.copy())
         return evaluate(population, callback, noise)
 
     def spy_tell(population, fitness):
-        means.append(model.cem.mean.astype(np.float32))  # the mean the generation was sampled from
-        return tell(population, fitness)
+        sampled_means.append(model.cem.mean.astype(np.float32))  # the mean the generation was sampled from
+        tell(population, fitness)
+        told_means.append(model.cem.mean.astype(np.float32))
 
-    def spy_deploy(learner_parameters, learner_fitness, mean_fitness):
+    def spy_compare(learner_parameters, learner_fitness, mean_fitness):
         choices.append((learner_fitness, mean_fitness))
-        return deploy(learner_parameters, learner_fitness, mean_fitness)
+        return compare(learner_parameters, learner_fitness, mean_fitness)
 
-    model._evaluate_population, model.cem.tell, model._deploy_fitter = spy_evaluate, spy_tell, spy_deploy
+    model._evaluate_population, model.cem.tell, model._compare_mean_and_learner = spy_evaluate, spy_tell, spy_compare
     after = AfterEachGeneration()
     model.learn(6 * (POP_SIZE + 1) * EPISODE_STEPS, callback=after)
 
-    # the first generation (no gradient steps, no learner) runs the population only and deploys the mean
+    # the first generation (no gradient steps, no learner) runs the population only and acts with the mean
     assert len(evaluated[0]) == POP_SIZE
     np.testing.assert_array_equal(after.records[0]["actor"], after.records[0]["mean"])
     generations = len(evaluated)
     assert generations >= 6 and len(choices) == generations - 1
     # every gradient generation runs the mean it was sampled from after the population, as one more episode
     assert all(len(entries) == POP_SIZE + 1 for entries in evaluated[1:])
-    for entries, mean in zip(evaluated[1:], means[1:], strict=True):
+    for entries, mean in zip(evaluated[1:], sampled_means[1:], strict=True):
         np.testing.assert_array_equal(entries[POP_SIZE], mean)
     assert model.num_timesteps == POP_SIZE * EPISODE_STEPS + (generations - 1) * (POP_SIZE + 1) * EPISODE_STEPS
-    deployed_learner = []
-    for entries, (learner_fitness, mean_fitness), record in zip(evaluated[1:], choices, after.records[1:], strict=True):
+    # each generation is sampled around the mean the previous one left (told, or migrated onto the learner)
+    for record, mean in zip(after.records, sampled_means[1:], strict=False):
+        np.testing.assert_array_equal(record["mean"], mean)
+    learner_won = []
+    for entries, (learner_fitness, mean_fitness), record, told in zip(
+        evaluated[1:], choices, after.records[1:], told_means[1:], strict=True
+    ):
+        learner = entries[POP_SIZE - 1]
         # the fitness compared is each one's own return, replayed by hand
-        assert learner_fitness == pytest.approx(replayed_return(model, entries[POP_SIZE - 1]), rel=1e-5)
+        assert learner_fitness == pytest.approx(replayed_return(model, learner), rel=1e-5)
         assert mean_fitness == pytest.approx(replayed_return(model, entries[POP_SIZE]), rel=1e-5)
-        if learner_fitness > mean_fitness:
-            # the learner as evaluated (with generation updates it is not trained again before the next one)
-            np.testing.assert_array_equal(record["actor"], entries[POP_SIZE - 1])
-            np.testing.assert_array_equal(record["actor"], record["learner"])
-        else:
-            np.testing.assert_array_equal(record["actor"], record["mean"])
-        deployed_learner.append(learner_fitness > mean_fitness)
-    assert any(deployed_learner) and not all(deployed_learner)  # both outcomes were checked
-    assert model.deployed_learner == deployed_learner[-1]
+        won = learner_fitness > mean_fitness
+        learner_won.append(won)
+        migrated = won and model.learner_migration
+        np.testing.assert_array_equal(record["mean"], learner if migrated else told)
+        # the learner as evaluated (with generation updates it is not trained again before the next one)
+        np.testing.assert_array_equal(record["actor"], learner if won else told)
+        np.testing.assert_array_equal(record["learner"], learner)
+    assert any(learner_won) and not all(learner_won)  # both outcomes were checked
+    assert model.deployed_learner == learner_won[-1]
     observation = model.env.reset()
     np.testing.assert_array_equal(model.predict(observation)[0], model.policy.predict(observation)[0])
 
