@@ -1,0 +1,233 @@
+"""
+Mutation testing with mutmut 3 (``pip install mutmut``): a thin wrapper that runs it on one target with the test
+files that cover that target, and writes the counts and the surviving mutants (with their diffs) to
+``benchmarks/results/mutation/<target>.txt``.
+
+    python benchmarks/mutation.py sep_cem            # sb3_cem/sep_cem.py
+    python benchmarks/mutation.py quadruped_env      # reward, observation, terminations (quadruped.py), terrain
+    python benchmarks/mutation.py cem_td3            # CEMTD3's generation loop and sb3_cem/population.py
+
+mutmut reads its settings from the working directory's pyproject.toml, and its settings differ per target, so
+each target runs in its own scratch copy ``mutants/<target>/`` (git-ignored, rebuilt on every run): the packages,
+the tests and a pyproject.toml with a ``[tool.mutmut]`` section; mutmut mutates a further copy under it. The real
+tree is never mutated. One mutmut child (``--max-children 1``), one thread per library. Not part of the test
+suite; benchmarks/results/mutation/summary.md classifies the survivors.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections import Counter
+from fnmatch import fnmatch
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results" / "mutation"
+
+# target: the files mutmut mutates, the test files it runs, and the mutant-name patterns run and reported
+# (mutmut 3 names a mutant module.function__mutmut_N, methods as module.xǁClassǁmethod__mutmut_N).
+TARGETS = {
+    "sep_cem": {
+        "mutate": ["sb3_cem/sep_cem.py"],
+        "tests": ["tests/test_sep_cem.py", "tests/test_properties.py", "tests/test_sep_cem_inputs.py"],
+        "names": ["sb3_cem.sep_cem.*"],
+    },
+    "quadruped_env": {
+        "mutate": [
+            "quadruped_env/reward.py",
+            "quadruped_env/observation.py",
+            "quadruped_env/terrain.py",
+            "quadruped_env/quadruped.py",
+        ],
+        "tests": [
+            "tests/test_env_meaning.py",
+            "tests/test_quadruped_env.py",
+            "tests/test_properties.py",
+            "tests/test_terrain_meaning.py",
+            "tests/test_env_blow_up_info.py",
+            "tests/test_env_reset_and_metrics.py",
+        ],
+        # MuJoCo's offscreen renderer hangs in mutmut's forked children (it is not the env's physics anyway)
+        "pytest_args": ["--deselect", "tests/test_quadruped_env.py::test_rgb_array_rendering_follows_the_robot"],
+        # quadruped.py: the step (reward, terminations), the observation, the reset and the ground under the robot;
+        # not the constructor, the argument checks, the model compilation, the observation box or the renderer.
+        "names": [
+            "quadruped_env.reward.*",
+            "quadruped_env.observation.*",
+            "quadruped_env.terrain.*",
+            *(
+                f"quadruped_env.quadruped.xǁQuadrupedEnvǁ{method}__mutmut_*"
+                for method in (
+                    "step",
+                    "_observation",
+                    "_physics_diverged",
+                    "_diverged_step",
+                    "reset_model",
+                    "ground_height",
+                    "_get_reset_info",
+                    "_standing_pose",
+                )
+            ),
+            "quadruped_env.quadruped.x__checked_action__mutmut_*",
+        ],
+    },
+    "cem_td3": {
+        "mutate": ["sb3_cem/cem_td3.py", "sb3_cem/population.py"],
+        "tests": [
+            "tests/test_cem_meaning.py",
+            "tests/test_cem_algorithms.py",
+            "tests/test_improvements.py",
+            "tests/test_sb3_contract.py",
+            "tests/test_fast_path.py::test_parallel_rollouts_act_with_one_stacked_forward_equal_to_each_individuals_actor",
+        ],
+        # not the save / load / resume, progress-bar, logging and gradient-step tests: the slowest, and not about the loop
+        "pytest_args": [
+            "-k",
+            " and ".join(
+                f"not {word}"
+                for word in (
+                    "save",
+                    "load",
+                    "resum",
+                    "progress",
+                    "tensorboard",
+                    "eval_callback",
+                    "target_noise",
+                    "actor_learning_rate",
+                    "_phase_",
+                )
+            ),
+        ],
+        # the generation loop and its neighbours in cem_td3.py, and the population's evaluation
+        "names": [
+            *(
+                f"sb3_cem.cem_td3.xǁCEMTD3ǁ{method}__mutmut_*"
+                for method in (
+                    "_run_generation",
+                    "_rollout_entries",
+                    "_explore_with_learner",
+                    "_is_gradient_generation",
+                    "_check_finite",
+                    "_update_best_individual",
+                    "_set_actor_parameters",
+                    "_get_actor_parameters",
+                )
+            ),
+            "sb3_cem.population.*",
+        ],
+    },
+}
+COPIED = ["sb3_cem", "quadruped_env", "tests", "hyperparams", "setup.cfg"]
+
+
+def toml_list(items: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(item) for item in items) + "]"
+
+
+def prepare(target: str, work: Path) -> None:
+    """A fresh scratch copy of the project with the target's mutmut settings."""
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for name in COPIED:
+        source = REPO / name
+        if source.is_dir():
+            shutil.copytree(source, work / name, ignore=ignore)
+        else:
+            shutil.copy2(source, work / name)
+    spec = TARGETS[target]
+    pyproject = (REPO / "pyproject.toml").read_text()
+    (work / "pyproject.toml").write_text(
+        pyproject
+        + "\n[tool.mutmut]\n"
+        + f"source_paths = {toml_list(sorted({path.split('/')[0] for path in spec['mutate']}))}\n"
+        + f"only_mutate = {toml_list(spec['mutate'])}\n"
+        + f"pytest_add_cli_args_test_selection = {toml_list(spec['tests'])}\n"
+        + f"pytest_add_cli_args = {toml_list(['-p', 'no:cacheprovider', '-q', *spec.get('pytest_args', [])])}\n"
+        + 'also_copy = ["hyperparams"]\n'
+    )
+
+
+def collect(work: Path, patterns: list[str]) -> dict[str, str]:
+    """:return: status of every mutant whose name matches one of ``patterns``, read from mutmut's .meta files"""
+    sys.path.insert(0, str(work))
+    from mutmut.stats import status_by_exit_code
+
+    statuses = {}
+    for meta in sorted((work / "mutants").rglob("*.py.meta")):
+        for name, exit_code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            if any(fnmatch(name, pattern) for pattern in patterns):
+                statuses[name] = status_by_exit_code[exit_code]
+    return statuses
+
+
+def recheck(work: Path, statuses: dict[str, str], test_files: list[str], env: dict[str, str]) -> dict[str, str]:
+    """
+    Run each surviving mutant of an earlier ``mutmut run`` against ``test_files`` alone (fresh copies of tests/),
+    through mutmut's trampolines (``MUTANT_UNDER_TEST``), after checking that the files pass on the real code.
+    A mutant survived every earlier test, so only the new ones can kill it.
+
+    :return: ``statuses`` with each survivor that the files kill marked "killed (recheck)"
+    """
+    shutil.copytree(REPO / "tests", work / "mutants" / "tests", dirs_exist_ok=True)
+    pytest = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *test_files]
+    clean = subprocess.run(pytest, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=""), capture_output=True, text=True)
+    if clean.returncode != 0:
+        sys.exit(f"{' '.join(test_files)} fail on the unmutated code:\n{clean.stdout[-3000:]}")
+    rechecked = dict(statuses)
+    for name, status in statuses.items():
+        if status == "survived":
+            run = subprocess.run(pytest, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=name), capture_output=True)
+            if run.returncode != 0:
+                rechecked[name] = "killed (recheck)"
+    return rechecked
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("target", choices=sorted(TARGETS))
+    parser.add_argument("--max-children", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--recheck", nargs="+", metavar="TEST_FILE",
+        help="no new mutmut run: rerun the survivors of the last one (in mutants/TARGET) against these test files",
+    )  # fmt: skip
+    args = parser.parse_args()
+
+    spec = TARGETS[args.target]
+    work = REPO / "mutants" / args.target
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")
+    mutmut = str(Path(sys.executable).parent / "mutmut")
+    command = f"python benchmarks/mutation.py {args.target}"
+    if args.recheck:
+        statuses = recheck(work, collect(work, spec["names"]), args.recheck, env)
+        command += f" && python benchmarks/mutation.py {args.target} --recheck {' '.join(args.recheck)}"
+    else:
+        prepare(args.target, work)
+        run = [mutmut, "run", "--max-children", str(args.max_children), *spec["names"]]
+        subprocess.run(run, cwd=work, env=env, check=True)
+        statuses = collect(work, spec["names"])
+
+    counts = Counter(statuses.values())
+    lines = [
+        f"# mutmut on {args.target}: {', '.join(spec['mutate'])}",
+        f"# mutants: {' '.join(spec['names'])}",
+        f"# tests: {' '.join(spec['tests'])}",
+        f"# command: {command}",
+        f"# {len(statuses)} mutants: " + ", ".join(f"{status} {n}" for status, n in sorted(counts.items())),
+        "",
+    ]
+    for name, status in sorted(statuses.items()):
+        if not status.startswith("killed"):
+            shown = subprocess.run([mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True).stdout
+            lines += [f"## {name}: {status}", *shown.strip().splitlines()[1:], ""]  # without show's own title
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{args.target}.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[:5]))
+
+
+if __name__ == "__main__":
+    main()
