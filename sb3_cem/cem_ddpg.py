@@ -58,6 +58,7 @@ class CEMDDPG(CEMTD3):
     :param rollout_noise: noise std on every individual's actions while it is scored, see ``CEMTD3``
     :param actor_learning_rate: the improved actors' and the learner's learning rate (None: ``learning_rate``)
     :param episode_step_limit: steps after which an individual's unfinished episode raises, see ``CEMTD3``
+    :param rollout_workers: 0 (in-process), or the number of Ray actors that run the population, see ``CEMTD3``
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -113,6 +114,7 @@ class CEMDDPG(CEMTD3):
         rollout_noise: float = 0.0,
         actor_learning_rate: float | None = None,
         episode_step_limit: int = 100_000,
+        rollout_workers: int = 0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -164,6 +166,7 @@ class CEMDDPG(CEMTD3):
             rollout_noise=rollout_noise,
             actor_learning_rate=actor_learning_rate,
             episode_step_limit=episode_step_limit,
+            rollout_workers=rollout_workers,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,

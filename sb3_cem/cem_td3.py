@@ -40,12 +40,15 @@ from sb3_cem.gradient_steps import ReferenceGradientSteps
 from sb3_cem.learner import LEARNER_STATE, PersistentLearner
 from sb3_cem.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cem.population import PopulationEvaluation, PopulationResult
+from sb3_cem.remote_rollouts import RemoteRollouts, check_rollout_workers
 from sb3_cem.sep_cem import SepCEM
 
 SelfCEMTD3 = TypeVar("SelfCEMTD3", bound="CEMTD3")
 
 
-class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, PopulationEvaluation, OffPolicyAlgorithm):
+class CEMTD3(
+    ReferenceGradientSteps, PersistentLearner, DeployedActor, RemoteRollouts, PopulationEvaluation, OffPolicyAlgorithm
+):
     """
     CEM-TD3: the cross-entropy method combined with TD3 (CEM-RL).
 
@@ -177,6 +180,11 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         samples, whose parameters the CEM averages (ERL and PDERL train their actors 10x slower than their critics)
     :param episode_step_limit: an individual's episode that runs this many steps without ending raises
         ``ValueError`` (fitness needs whole episodes: an env without a time limit would loop forever)
+    :param rollout_workers: 0 (the default) evaluates the population in this process; N > 0 on N Ray actors
+        (``sb3_cem.remote_rollouts``; ``pip install -e ".[ray]"``), each with one env made from the training env's
+        registered spec and one CPU, entry ``i`` on actor ``i % N``; the transitions are stored entry after entry in
+        the sequential evaluation's order. Ray is started on first use when ``ray.init`` was not called. Not with
+        ``learner_updates="online"`` or VecNormalize; rollout noise comes from one seed per entry
     :param policy_delay: TD3's delayed policy updates, adapted to CEM-RL's separate critic and actor phases:
         each improved actor gets ``1 / policy_delay`` of the actor updates its budget gives
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy
@@ -257,6 +265,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         rollout_noise: float = 0.0,
         actor_learning_rate: float | None = None,
         episode_step_limit: int = 100_000,
+        rollout_workers: int = 0,
         policy_delay: int = 1,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
@@ -278,6 +287,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
     ):
         refuse_rollout_arguments(train_freq=train_freq, gradient_steps=gradient_steps, action_noise=action_noise)
         check_deploy(deploy, rl_learner, learner_migration)
+        check_rollout_workers(rollout_workers, learner_updates)
         check_cem_rl_arguments(
             pop_size=pop_size,
             n_grad=n_grad,
@@ -372,6 +382,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         self.rollout_noise = float(rollout_noise)
         self.actor_learning_rate = actor_learning_rate
         self.episode_step_limit = episode_step_limit
+        self.rollout_workers = int(rollout_workers)
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -434,6 +445,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         self._best_policy: TD3Policy | None = None
         self._probe_env = None  # the mean actor's diagnostic env, made on first use
         self._live_entries: dict[int, Actor] = {}  # rollout entries that act with an actor trained meanwhile
+        self._workers: list = []  # the Ray actors of rollout_workers, created on first use
         self.policy.set_training_mode(False)
         # load() calls _setup_model() after restoring the saved attributes: the CEM state restored
         # from the file must not be replaced by a fresh distribution (REFERENCE.md section 3).
@@ -500,7 +512,10 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
         :param flat_parameters: flat parameter vector, in ``actor.parameters()`` order
         """
         with th.no_grad():
-            vector = th.as_tensor(np.asarray(flat_parameters, dtype=np.float32), device=self.device)
+            # A copy, in memory of torch's (64-byte aligned): CPU matmul kernels round differently on weights at
+            # other alignments, so views into a population's rows (or into a Ray worker's buffers) would make the
+            # results depend on where an array happens to lie.
+            vector = th.tensor(np.asarray(flat_parameters, dtype=np.float32), device=self.device)
             vector_to_parameters(vector, actor.parameters())
 
     @staticmethod
@@ -999,6 +1014,7 @@ class CEMTD3(ReferenceGradientSteps, PersistentLearner, DeployedActor, Populatio
             "_probe_env",
             "_target_noise",
             "_live_entries",
+            "_workers",
             "_online_learner_losses",
         ]
 

@@ -208,6 +208,8 @@ class PopulationEvaluation:
             scale, then clipped to it; drawn from the model's own rollout generator); None: no noise
         :return: fitness (mean episode return), episode lengths and action saturation per individual
         """
+        if self.rollout_workers:
+            return self._evaluate_population_remotely(population, callback, noise)
         assert self.env is not None and self.replay_buffer is not None
         env = self.env
         if self._needs_env_reset:
