@@ -76,31 +76,43 @@ TARGETS = {
     },
     "cem_td3": {
         "mutate": ["sb3_cem/cem_td3.py", "sb3_cem/population.py"],
+        # the tests of what a generation does (a survivor reruns every test that covers it: the whole suite of
+        # CEM tests would take an hour and more on one core)
         "tests": [
             "tests/test_cem_meaning.py",
-            "tests/test_cem_algorithms.py",
-            "tests/test_improvements.py",
-            "tests/test_sb3_contract.py",
-            "tests/test_fast_path.py::test_parallel_rollouts_act_with_one_stacked_forward_equal_to_each_individuals_actor",
-        ],
-        # not the save / load / resume, progress-bar, logging and gradient-step tests: the slowest, and not about the loop
-        "pytest_args": [
-            "-k",
-            " and ".join(
-                f"not {word}"
-                for word in (
-                    "save",
-                    "load",
-                    "resum",
-                    "progress",
-                    "tensorboard",
-                    "eval_callback",
-                    "target_noise",
-                    "actor_learning_rate",
-                    "_phase_",
+            *(
+                f"tests/test_cem_algorithms.py::test_{name}"
+                for name in (
+                    "before_learning_starts_individuals_are_evaluated_and_told_without_gradients",
+                    "only_the_first_n_grad_individuals_get_gradient_steps",
+                    "fitness_is_the_episode_return_of_each_individual",
+                    "parallel_envs_evaluate_one_individual_per_env",
+                    "parallel_envs_with_unequal_episodes_keep_scoring_whole_episodes",
+                    "non_finite_fitness_raises_naming_the_generation",
+                    "non_finite_cem_mean_raises_naming_the_generation",
+                    "cem_mean_made_non_finite_by_tell_raises_naming_the_generation",
+                    "callback_sees_every_env_step_with_sb3_locals",
+                    "callback_returning_false_stops_training_at_once",
+                    "gradient_budget_per_generation",
                 )
             ),
+            *(
+                f"tests/test_improvements.py::test_{name}"
+                for name in (
+                    "random_warmup_fills_the_buffer_with_uniform_actions_then_trains_from_the_next_generation",
+                    "learner_is_trained_across_generations_and_evaluated_as_the_last_individual",
+                    "learner_exploration_episodes_are_stored_and_counted_but_not_fitness",
+                    "learner_explores_until_it_has_taken_learner_steps",
+                    "rollout_noise_perturbs_every_individuals_actions_only_when_asked",
+                    "online_learner_is_trained_once_per_rollout_env_step_and_never_in_a_block",
+                    "learner_exploration_acts_with_its_latest_weights_only_when_it_learns_online",
+                )
+            ),
+            "tests/test_sb3_contract.py::test_an_env_whose_episodes_never_end_is_a_clear_error_not_an_endless_loop",
+            "tests/test_fast_path.py::test_parallel_rollouts_act_with_one_stacked_forward_equal_to_each_individuals_actor",
         ],
+        # a mutant that loops forever is stopped after 2x (not mutmut's 15x) the time of the tests that cover it
+        "timeout_multiplier": 2.0,
         # the generation loop and its neighbours in cem_td3.py, and the population's evaluation
         "names": [
             *(
@@ -120,6 +132,7 @@ TARGETS = {
         ],
     },
 }
+RECHECKED = "rechecked.json"  # in mutants/TARGET: the survivors that --recheck runs killed
 COPIED = ["sb3_cem", "quadruped_env", "tests", "hyperparams", "setup.cfg"]
 
 
@@ -138,11 +151,17 @@ def prepare(target: str, work: Path) -> None:
             shutil.copytree(source, work / name, ignore=ignore)
         else:
             shutil.copy2(source, work / name)
+    write_config(target, work)
+
+
+def write_config(target: str, work: Path) -> None:
+    """The scratch copy's pyproject.toml: the project's, with the target's ``[tool.mutmut]`` section."""
     spec = TARGETS[target]
     pyproject = (REPO / "pyproject.toml").read_text()
     (work / "pyproject.toml").write_text(
         pyproject
         + "\n[tool.mutmut]\n"
+        + f"timeout_multiplier = {spec.get('timeout_multiplier', 15.0)}\n"
         + f"source_paths = {toml_list(sorted({path.split('/')[0] for path in spec['mutate']}))}\n"
         + f"only_mutate = {toml_list(spec['mutate'])}\n"
         + f"pytest_add_cli_args_test_selection = {toml_list(spec['tests'])}\n"
@@ -161,6 +180,9 @@ def collect(work: Path, patterns: list[str]) -> dict[str, str]:
         for name, exit_code in json.loads(meta.read_text())["exit_code_by_key"].items():
             if any(fnmatch(name, pattern) for pattern in patterns):
                 statuses[name] = status_by_exit_code[exit_code]
+    rechecked = work / RECHECKED
+    if rechecked.exists():  # what earlier --recheck runs killed
+        statuses.update({name: status for name, status in json.loads(rechecked.read_text()).items() if name in statuses})
     return statuses
 
 
@@ -183,7 +205,22 @@ def recheck(work: Path, statuses: dict[str, str], test_files: list[str], env: di
             run = subprocess.run(pytest, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=name), capture_output=True)
             if run.returncode != 0:
                 rechecked[name] = "killed (recheck)"
+    killed = {name: status for name, status in rechecked.items() if status == "killed (recheck)"}
+    path = work / RECHECKED
+    earlier = json.loads(path.read_text()) if path.exists() else {}
+    path.write_text(json.dumps({**earlier, **killed}, indent=1, ensure_ascii=False))
     return rechecked
+
+
+def source_line(work: Path, name: str, diff: list[str]) -> str:
+    """:return: ``file:line`` of the first line that the mutant changes, in the scratch copy's unmutated source"""
+    module, _, function = name.partition("__mutmut_")[0].rpartition(".")
+    path = module.replace(".", "/") + ".py"
+    removed = next((line[1:].strip() for line in diff if line.startswith("-") and not line.startswith("---")), None)
+    source = (work / path).read_text().splitlines()
+    start = next((i for i, line in enumerate(source) if f"def {function.split('ǁ')[-1].removeprefix('x_')}(" in line), 0)
+    found = next((i for i in range(start, len(source)) if removed and source[i].strip() == removed), None)
+    return f"{path}:{found + 1}" if found is not None else path
 
 
 def main() -> None:
@@ -191,6 +228,12 @@ def main() -> None:
     parser.add_argument("target", choices=sorted(TARGETS))
     parser.add_argument("--max-children", type=int, default=1)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--continue", dest="resume", action="store_true",
+        help="go on with an interrupted run in mutants/TARGET: mutmut runs the mutants not checked yet",
+    )  # fmt: skip
+    parser.add_argument("--report", action="store_true", help="no run: write the report of mutants/TARGET as it stands")
+    parser.add_argument("--only", nargs="+", metavar="PATTERN", help="with --recheck: only the survivors matching these")
     parser.add_argument(
         "--recheck", nargs="+", metavar="TEST_FILE",
         help="no new mutmut run: rerun the survivors of the last one (in mutants/TARGET) against these test files",
@@ -202,12 +245,25 @@ def main() -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")
     mutmut = str(Path(sys.executable).parent / "mutmut")
     command = f"python benchmarks/mutation.py {args.target}"
-    if args.recheck:
-        statuses = recheck(work, collect(work, spec["names"]), args.recheck, env)
+    if args.report:
+        statuses = collect(work, spec["names"])
+    elif args.recheck:
+        statuses = collect(work, spec["names"])
+        only = args.only or ["*"]
+        chosen = {name: status for name, status in statuses.items() if any(fnmatch(name, pattern) for pattern in only)}
+        statuses.update(recheck(work, chosen, args.recheck, env))
         command += f" && python benchmarks/mutation.py {args.target} --recheck {' '.join(args.recheck)}"
+        if args.only:
+            command += f" --only {' '.join(repr(pattern) for pattern in args.only)}"
     else:
-        prepare(args.target, work)
-        run = [mutmut, "run", "--max-children", str(args.max_children), *spec["names"]]
+        names = spec["names"]
+        if args.resume:  # only the unchecked ones: mutmut reruns every mutant named on its command line
+            command += f" && python benchmarks/mutation.py {args.target} --continue"
+            write_config(args.target, work)
+            names = [name for name, status in collect(work, spec["names"]).items() if status == "not checked"]
+        else:
+            prepare(args.target, work)
+        run = [mutmut, "run", "--max-children", str(args.max_children), *names]
         subprocess.run(run, cwd=work, env=env, check=True)
         statuses = collect(work, spec["names"])
 
@@ -223,7 +279,8 @@ def main() -> None:
     for name, status in sorted(statuses.items()):
         if not status.startswith("killed"):
             shown = subprocess.run([mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True).stdout
-            lines += [f"## {name}: {status}", *shown.strip().splitlines()[1:], ""]  # without show's own title
+            diff = shown.strip().splitlines()[1:]  # without show's own title
+            lines += [f"## {name}: {status} ({source_line(work, name, diff)})", *diff, ""]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.target}.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[:5]))

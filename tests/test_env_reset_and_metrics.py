@@ -52,8 +52,12 @@ def test_on_flat_ground_the_lowest_foot_starts_the_spawn_clearance_above_the_flo
     assert min(foot_bottoms(env)) == pytest.approx(SPAWN_CLEARANCE, abs=1e-9)
 
 
-def test_on_rough_ground_no_foot_starts_below_the_field_under_it():
-    env = quadruped_env.QuadrupedEnv(terrain="rough", terrain_amplitude=0.08, reset_noise_scale=0.0)
+@pytest.mark.parametrize("cell_size", [0.1, 0.025])
+def test_on_rough_ground_no_foot_starts_below_the_field_under_it(cell_size):
+    # on fine cells the ground is looked at only around each foot: it must be the foot's own (x, y)
+    env = quadruped_env.QuadrupedEnv(
+        terrain="rough", terrain_amplitude=0.08, terrain_cell_size=cell_size, reset_noise_scale=0.0
+    )
     hfield = env.model.geom(HFIELD_NAME).id
     offsets = np.linspace(-FOOT_RADIUS, FOOT_RADIUS, 5)
 
@@ -66,6 +70,23 @@ def test_on_rough_ground_no_foot_starts_below_the_field_under_it():
             x, y, _ = env.data.geom(f"{leg}_foot").xpos
             under = max(field_under(x + dx, y + dy) for dx in offsets for dy in offsets)
             assert bottom >= under, (seed, leg)
+
+
+@pytest.mark.parametrize("leg", LEGS)
+def test_a_stone_under_one_foot_lifts_the_robot_above_it(leg, monkeypatch):
+    flat = quadruped_env.QuadrupedEnv(reset_noise_scale=0.0)
+    flat.reset(seed=0)
+    x, y, _ = flat.data.geom(f"{leg}_foot").xpos  # where the foot stands at reset, from MuJoCo
+
+    def one_stone(layout, rng):
+        heights = np.zeros((layout.nrow, layout.ncol))
+        heights[round((y + layout.half_extent_y) / layout.cell_size), round((x - layout.x_min) / layout.cell_size)] = 0.05
+        return heights
+
+    monkeypatch.setattr(quadruped_env.quadruped, "rough_terrain_heights", one_stone)
+    env = quadruped_env.QuadrupedEnv(terrain="rough", terrain_amplitude=0.05, terrain_cell_size=0.02, reset_noise_scale=0.0)
+    env.reset(seed=0)
+    assert env.data.geom(f"{leg}_foot").xpos[2] - FOOT_RADIUS >= 0.05  # on the stone, not inside it
 
 
 def test_on_rough_ground_the_height_field_carries_the_robot():

@@ -87,6 +87,22 @@ def test_max_height_near_is_the_highest_grid_point_of_the_cells_the_square_touch
         assert max_height_near(layout, heights, x, y, radius) == expected, (x, y, radius)
 
 
+@pytest.mark.parametrize("edge", ["first row", "last row", "first column", "last column"])
+def test_a_bump_on_the_fields_edge_is_seen_by_a_square_reaching_it(rough, edge):
+    layout = rough.terrain_layout
+    row, col = {
+        "first row": (0, 37),
+        "last row": (layout.nrow - 1, 37),
+        "first column": (23, 0),
+        "last column": (23, layout.ncol - 1),
+    }[edge]
+    heights = np.zeros((layout.nrow, layout.ncol))
+    heights[row, col] = 0.04
+    x, y = vertex(layout, row, col)
+    assert max_height_near(layout, heights, x + 0.3 * layout.cell_size, y - 0.3 * layout.cell_size, 0.05) == 0.04
+    assert max_height_near(layout, heights, x - 0.3 * layout.cell_size, y + 0.3 * layout.cell_size, 0.05) == 0.04
+
+
 def test_max_height_near_bounds_the_surface_under_a_foot(rough):
     layout, heights = rough.terrain_layout, rough.terrain_heights
     rng = np.random.default_rng(2)

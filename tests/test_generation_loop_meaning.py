@@ -1,0 +1,111 @@
+"""
+CEMTD3's generation loop where the learner explores beyond the population: its exploration budget is counted in
+env steps (episodes x ``n_eval_episodes``), an online learner's exploration acts with its latest weights on one env
+and on several (the batched rollout), and a callback that stops training during that exploration stops it at once.
+Written to kill the mutants that benchmarks/mutation.py found alive (benchmarks/results/mutation/summary.md).
+"""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from tiny_cem import (
+    EPISODE_STEPS,
+    GENERATION_STEPS,
+    POP_SIZE,
+    fixed_reset_pendulum,
+    make_model,
+    one_torch_thread,  # noqa: F401  (autouse fixture)
+)
+
+from sb3_cem import CEMTD3
+
+
+class EvaluatedEntries:
+    """Keeps a copy of every set of entries the model evaluates (population, mean, learner's exploration)."""
+
+    def __init__(self, model):
+        self.entries: list[np.ndarray] = []
+        original = model._evaluate_population
+
+        def spy(population, callback, noise=None):
+            self.entries.append(population.copy())
+            return original(population, callback, noise)
+
+        model._evaluate_population = spy
+
+
+class StopAfter(BaseCallback):
+    def __init__(self, steps: int):
+        super().__init__()
+        self.stop_at, self.steps = steps, 0
+
+    def _on_step(self) -> bool:
+        self.steps += 1
+        return self.steps < self.stop_at
+
+
+def actions_of(model, parameters, observations) -> np.ndarray:
+    """:return: the deterministic actions (policy scale) of an actor with these flat parameters"""
+    actor = model.policy.make_actor()
+    model._set_actor_parameters(actor, parameters)
+    with th.no_grad():
+        return actor(th.as_tensor(observations)).numpy()
+
+
+def test_the_learners_exploration_budget_counts_every_evaluation_episode():
+    # one exploration entry of 2 episodes is 2 x 20 = 40 steps: exactly learner_steps, so no further entry
+    model = make_model(
+        CEMTD3, rl_learner=True, n_grad=1, n_eval_episodes=2, learner_episodes=1, learner_steps=2 * EPISODE_STEPS
+    )
+    evaluated = EvaluatedEntries(model)
+    model.learn(1)  # the first generation: no gradient steps, no learner
+    model.learn(1, reset_num_timesteps=False)
+    assert [len(entries) for entries in evaluated.entries] == [POP_SIZE, POP_SIZE + 1]
+    assert model.num_timesteps == 2 * (2 * GENERATION_STEPS) + 2 * EPISODE_STEPS
+
+
+@pytest.mark.parametrize("updates", ["generation", "online"])
+def test_further_exploration_acts_with_the_learners_weights_as_they_learn(updates):
+    model = make_model(CEMTD3, rl_learner=True, n_grad=0, learner_updates=updates, learner_noise=0.0, learner_steps=1)
+    evaluated = EvaluatedEntries(model)
+    model.learn(2 * GENERATION_STEPS)
+    assert [len(entries) for entries in evaluated.entries] == [POP_SIZE, POP_SIZE, 1]
+    at_start = evaluated.entries[-1][0]  # the learner when its further exploration episode began
+    rows = slice(model.replay_buffer.pos - EPISODE_STEPS, model.replay_buffer.pos)
+    stored = model.replay_buffer.actions[rows, 0]
+    start_actions = actions_of(model, at_start, model.replay_buffer.observations[rows, 0])
+    if updates == "generation":
+        np.testing.assert_allclose(stored, start_actions, atol=1e-6)  # it does not learn during the rollouts
+    else:
+        # the first action is the episode's starting weights'; after it, every step acts with updated weights
+        np.testing.assert_allclose(stored[0], start_actions[0], atol=1e-6)
+        assert not np.any(np.all(np.isclose(stored[1:], start_actions[1:], atol=1e-4), axis=1))
+
+
+def test_on_parallel_envs_an_online_learners_exploration_acts_with_its_latest_weights():
+    env = make_vec_env(fixed_reset_pendulum, n_envs=2)
+    model = make_model(
+        CEMTD3, env=env, rl_learner=True, n_grad=0, learner_updates="online", learner_noise=0.0, learner_episodes=2
+    )
+    assert model._rollout_layout is not None  # the batched rollout: one stacked forward for both envs
+    evaluated = EvaluatedEntries(model)
+    model.learn(2 * GENERATION_STEPS)
+    entries = evaluated.entries[-1]
+    assert len(entries) == POP_SIZE + 2
+    snapshot = entries[-1]  # the learner as the generation began
+    # the generation's last round: one learner exploration episode on each env
+    rows = slice(model.replay_buffer.pos - EPISODE_STEPS, model.replay_buffer.pos)
+    for env_index in range(2):
+        stored = model.replay_buffer.actions[rows, env_index]
+        snapshot_actions = actions_of(model, snapshot, model.replay_buffer.observations[rows, env_index])
+        assert not np.any(np.all(np.isclose(stored, snapshot_actions, atol=1e-4), axis=1)), env_index
+
+
+def test_a_callback_stopping_training_during_the_learners_exploration_stops_the_generation():
+    model = make_model(CEMTD3, rl_learner=True, n_grad=1, learner_steps=3 * EPISODE_STEPS, learner_noise=0.3)
+    stop_at = 2 * GENERATION_STEPS + EPISODE_STEPS + 5  # within the second further exploration episode
+    model.learn(10 * GENERATION_STEPS, callback=StopAfter(stop_at))
+    assert model.num_timesteps == stop_at
+    assert model.cem.generation == 1  # the interrupted generation is not told to the CEM
