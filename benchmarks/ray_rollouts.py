@@ -81,8 +81,11 @@ def measure(env_id: str, env_kwargs: dict[str, Any], pop_size: int, workers: int
         "in_process": CEMTD3("MlpPolicy", gym.make(env_id, **env_kwargs), **hyperparams),
         "ray": CEMTD3("MlpPolicy", gym.make(env_id, **env_kwargs), rollout_workers=workers, **hyperparams),
     }
+    import ray
+
     start = time.perf_counter()
-    models["ray"]._rollout_worker_handles()
+    # creating a Ray actor returns at once: wait until every worker process is up (Ray's built-in method)
+    ray.get([handle.__ray_ready__.remote() for handle in models["ray"]._rollout_worker_handles()])
     worker_start = time.perf_counter() - start
     for model in models.values():
         generation_seconds(model, 1)  # warm-up: the Ray workers' first episode, the in-process env's reset
