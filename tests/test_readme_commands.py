@@ -22,7 +22,7 @@ def test_ci_runs_exactly_the_readme_test_command():
     ci = (REPO / ".ci" / "run").read_text()
     assert "<!-- test-command -->" in ci
     command = readme_block("test-command")
-    assert "pip install torch==2.13.0" in command and "ruff check ." in command and command.endswith("pytest")
+    assert "pip install torch==2.13.0" in command and "ruff check ." in command and command.endswith("pytest -n 2")
 
 
 def test_main_command_trains_cem_td3_then_evaluates_on_both_terrains(tmp_path):
