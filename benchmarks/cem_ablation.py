@@ -54,6 +54,13 @@ ONLINE_LEARNER = {
 #: The reference's block schedule runs on the batched bf16 path (about 2x faster here, learning inside the
 #: sequential path's spread: benchmarks/README.md, "Training speed"); the interleaved phase and the learner are sequential.
 BATCHED_BF16 = {"gradient_schedule": "batched", "update_dtype": "bfloat16"}
+LEARNER_STEPS_POP5: dict[str, Any] = {
+    "policy_kwargs": LAYER_NORM_NETS,
+    **ONLINE_LEARNER,
+    "learner_episodes": 0,
+    "learner_steps": 5_000,
+    "pop_size": 5,
+}
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "td3": ("td3", {}),
     "reference": ("cem_td3", {**BATCHED_BF16}),
@@ -113,40 +120,13 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
         {"policy_kwargs": LAYER_NORM_NETS, **ONLINE_LEARNER, "learner_episodes": 0, "learner_steps": 10_000},
     ),
     # the same with half the population: twice the generations for the same env steps
-    "learner_steps_pop5": (
-        "cem_td3",
-        {
-            "policy_kwargs": LAYER_NORM_NETS,
-            **ONLINE_LEARNER,
-            "learner_episodes": 0,
-            "learner_steps": 5_000,
-            "pop_size": 5,
-        },
-    ),
+    "learner_steps_pop5": ("cem_td3", LEARNER_STEPS_POP5),
     # the same, deploying the fitter of the CEM mean and the learner by training fitness (ERL's champion)
-    "learner_steps_pop5_deploy": (
-        "cem_td3",
-        {
-            "policy_kwargs": LAYER_NORM_NETS,
-            **ONLINE_LEARNER,
-            "learner_episodes": 0,
-            "learner_steps": 5_000,
-            "pop_size": 5,
-            "deploy": "mean_or_learner",
-        },
-    ),
+    "learner_steps_pop5_deploy": ("cem_td3", {**LEARNER_STEPS_POP5, "deploy": "mean_or_learner"}),
     # the same, and the CEM mean moves onto the learner whenever it beats the mean (ERL's migration)
     "learner_steps_pop5_migrate": (
         "cem_td3",
-        {
-            "policy_kwargs": LAYER_NORM_NETS,
-            **ONLINE_LEARNER,
-            "learner_episodes": 0,
-            "learner_steps": 5_000,
-            "pop_size": 5,
-            "deploy": "mean_or_learner",
-            "learner_migration": True,
-        },
+        {**LEARNER_STEPS_POP5, "deploy": "mean_or_learner", "learner_migration": True},
     ),
     # SB3's TD3 with the learner's networks (tanh actor, layer-normalised leaky-ReLU critic): the control that
     # tells a network effect from the hybrid's
