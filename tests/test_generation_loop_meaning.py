@@ -14,26 +14,13 @@ from tiny_cem import (
     EPISODE_STEPS,
     GENERATION_STEPS,
     POP_SIZE,
+    EvaluatedPopulations,
     fixed_reset_pendulum,
     make_model,
     one_torch_thread,  # noqa: F401  (autouse fixture)
 )
 
 from sb3_cem import CEMTD3
-
-
-class EvaluatedEntries:
-    """Keeps a copy of every set of entries the model evaluates (population, mean, learner's exploration)."""
-
-    def __init__(self, model):
-        self.entries: list[np.ndarray] = []
-        original = model._evaluate_population
-
-        def spy(population, callback, noise=None):
-            self.entries.append(population.copy())
-            return original(population, callback, noise)
-
-        model._evaluate_population = spy
 
 
 class StopAfter(BaseCallback):
@@ -59,20 +46,20 @@ def test_the_learners_exploration_budget_counts_every_evaluation_episode():
     model = make_model(
         CEMTD3, rl_learner=True, n_grad=1, n_eval_episodes=2, learner_episodes=1, learner_steps=2 * EPISODE_STEPS
     )
-    evaluated = EvaluatedEntries(model)
+    evaluated = EvaluatedPopulations(model)
     model.learn(1)  # the first generation: no gradient steps, no learner
     model.learn(1, reset_num_timesteps=False)
-    assert [len(entries) for entries in evaluated.entries] == [POP_SIZE, POP_SIZE + 1]
+    assert [len(entries) for entries in evaluated.populations] == [POP_SIZE, POP_SIZE + 1]
     assert model.num_timesteps == 2 * (2 * GENERATION_STEPS) + 2 * EPISODE_STEPS
 
 
 @pytest.mark.parametrize("updates", ["generation", "online"])
 def test_further_exploration_acts_with_the_learners_weights_as_they_learn(updates):
     model = make_model(CEMTD3, rl_learner=True, n_grad=0, learner_updates=updates, learner_noise=0.0, learner_steps=1)
-    evaluated = EvaluatedEntries(model)
+    evaluated = EvaluatedPopulations(model)
     model.learn(2 * GENERATION_STEPS)
-    assert [len(entries) for entries in evaluated.entries] == [POP_SIZE, POP_SIZE, 1]
-    at_start = evaluated.entries[-1][0]  # the learner when its further exploration episode began
+    assert [len(entries) for entries in evaluated.populations] == [POP_SIZE, POP_SIZE, 1]
+    at_start = evaluated.populations[-1][0]  # the learner when its further exploration episode began
     rows = slice(model.replay_buffer.pos - EPISODE_STEPS, model.replay_buffer.pos)
     stored = model.replay_buffer.actions[rows, 0]
     start_actions = actions_of(model, at_start, model.replay_buffer.observations[rows, 0])
@@ -90,9 +77,9 @@ def test_on_parallel_envs_an_online_learners_exploration_acts_with_its_latest_we
         CEMTD3, env=env, rl_learner=True, n_grad=0, learner_updates="online", learner_noise=0.0, learner_episodes=2
     )
     assert model._rollout_layout is not None  # the batched rollout: one stacked forward for both envs
-    evaluated = EvaluatedEntries(model)
+    evaluated = EvaluatedPopulations(model)
     model.learn(2 * GENERATION_STEPS)
-    entries = evaluated.entries[-1]
+    entries = evaluated.populations[-1]
     assert len(entries) == POP_SIZE + 2
     snapshot = entries[-1]  # the learner as the generation began
     # the generation's last round: one learner exploration episode on each env

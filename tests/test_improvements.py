@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 import torch as th
-from tiny_cem import ALGOS, GENERATION_STEPS, POP_SIZE, fixed_reset_pendulum, make_model, one_torch_thread  # noqa: F401
+from tiny_cem import (  # noqa: F401
+    ALGOS,
+    GENERATION_STEPS,
+    POP_SIZE,
+    EvaluatedPopulations,
+    fixed_reset_pendulum,
+    make_model,
+    one_torch_thread,
+)
 
 from sb3_cem import CEMTD3
 
@@ -61,20 +69,6 @@ def test_blocks_phase_does_the_critic_block_then_the_actor_block():
     model.learn(GENERATION_STEPS, reset_num_timesteps=False)
     per_actor = GENERATION_STEPS // model.n_grad
     assert order.calls == (["C"] * per_actor + ["A"] * GENERATION_STEPS) * model.n_grad
-
-
-class EvaluatedPopulations:
-    """Keeps a copy of every population the model evaluates."""
-
-    def __init__(self, model):
-        self.populations: list[np.ndarray] = []
-        original = model._evaluate_population
-
-        def spy(population, callback, noise=None):
-            self.populations.append(population.copy())
-            return original(population, callback, noise)
-
-        model._evaluate_population = spy
 
 
 @pytest.mark.parametrize("algo", ALGOS)

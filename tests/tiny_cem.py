@@ -87,3 +87,17 @@ def replayed_return(model, flat_parameters: np.ndarray) -> float:
         total += float(reward)
         done = terminated or truncated
     return total
+
+
+class EvaluatedPopulations:
+    """Keeps a copy of every set of entries the model evaluates (population, mean, learner's exploration)."""
+
+    def __init__(self, model):
+        self.populations: list[np.ndarray] = []
+        original = model._evaluate_population
+
+        def spy(population, callback, noise=None):
+            self.populations.append(population.copy())
+            return original(population, callback, noise)
+
+        model._evaluate_population = spy
