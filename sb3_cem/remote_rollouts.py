@@ -146,10 +146,10 @@ class RemoteRollouts:
 
         if self._vec_normalize_env is not None:
             raise ValueError("rollout_workers > 0 does not support VecNormalize (the workers' envs are not normalised)")
+        spec = worker_env_spec(self.env)  # before starting Ray: an env the workers cannot make is refused at once
         if not ray.is_initialized():
             # the workers import what this process can (the env's package, a test's module)
             ray.init(runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(path for path in sys.path if path)}})
-        spec = worker_env_spec(self.env)
         worker = ray.remote(num_cpus=1)(RolloutWorker)
         self._workers = [
             worker.remote(spec, copy.deepcopy(self.actor), None if self.seed is None else self.seed + index)
