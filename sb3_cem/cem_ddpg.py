@@ -53,8 +53,8 @@ class CEMDDPG(CEMTD3):
     :param learner_steps: the least env steps of the learner's exploration per gradient generation, see ``CEMTD3``
     :param learner_noise: the noise std of those, see ``CEMTD3``
     :param learner_updates: ``"generation"`` (a block per generation) or ``"online"`` (per env step), see ``CEMTD3``
-    :param deploy: the actor behind ``predict()``: ``"mean"``, ``"mean_or_learner"`` or ``"mean_or_latest_learner"``,
-        see ``CEMTD3``
+    :param deploy: the actor behind ``predict()``: ``"mean"``, ``"mean_or_learner"``, ``"mean_or_latest_learner"`` or
+        ``"latest_learner"``, see ``CEMTD3``
     :param learner_migration: whether the CEM mean moves onto the learner when it beats the mean, see ``CEMTD3``
     :param rollout_noise: noise std on every individual's actions while it is scored, see ``CEMTD3``
     :param actor_learning_rate: the improved actors' and the learner's learning rate (None: ``learning_rate``)

@@ -179,7 +179,9 @@ class CEMTD3(
         was evaluated when its fitness beat the CEM mean's in the same generation, else the CEM mean. The mean is then
         run as one more entry of every gradient generation (``n_eval_episodes`` episodes, with ``rollout_noise``),
         stored and counted, not told to the CEM. ``"mean_or_latest_learner"``: the same choice, deploying the
-        learner as it is at the generation's end (trained further during the rollouts with online updates)
+        learner as it is at the generation's end (trained further during the rollouts with online updates).
+        ``"latest_learner"``: that learner after every gradient generation, without the choice (the mean is still
+        run, for the logs; the training is that of ``"mean_or_latest_learner"``)
     :param learner_migration: with ``rl_learner``, ERL's migration made for a distribution: after each gradient
         generation in which the learner, as evaluated, beat the CEM mean it was sampled around (the mean run as with
         ``deploy="mean_or_learner"``), the CEM mean moves onto the learner, its variance kept

@@ -13,6 +13,15 @@ ends: with ``learner_updates="online"`` it has trained on every env step of the 
 (a generation of the learner's own exploration is thousands of steps, in which the learner improves most early on;
 TD3 deploys its latest actor too). With block updates the two are the same actor.
 
+``deploy="latest_learner"`` deploys the learner as it is at every gradient generation's end, whatever the fitness
+says. The choice above compares one short, noisy fitness of each (one episode, or H steps with the critic's
+bootstrap): in 12 tests of the improved preset and its noise variant at 100k and 200k steps it deployed the CEM
+mean 5 times, each time scoring 6-44% less than the learner would have, and the learner 7 times, once where the
+mean scored 6% more, all on the training terrain (benchmarks/README.md, "Which actor to deploy"). On unseen
+rough ground the mean did better in 3 of the 5 runs tested, so the improved preset keeps the choice. The mean is
+still run in every gradient generation, so that the logs still compare the two and the training is exactly that of
+``"mean_or_latest_learner"``: only the deployed actor differs.
+
 ``learner_migration=True`` goes one step further, ERL's migration (the RL actor copied into the population) made
 for a distribution: when the learner beats the mean, the CEM mean moves onto the learner (its variance kept), so
 that the next generations search around it. A part of ``CEMTD3``.
@@ -21,7 +30,7 @@ that the next generations search around it. A part of ``CEMTD3``.
 import numpy as np
 from stable_baselines3.td3.policies import TD3Policy
 
-DEPLOY_CHOICES = ("mean", "mean_or_learner", "mean_or_latest_learner")
+DEPLOY_CHOICES = ("mean", "mean_or_learner", "mean_or_latest_learner", "latest_learner")
 
 
 def check_deploy(deploy: str, rl_learner: bool, learner_migration: bool = False) -> None:
@@ -59,7 +68,7 @@ class DeployedActor:
         move the CEM mean (just updated by ``tell``) onto the learner as it was evaluated; with
         ``deploy="mean_or_learner"``, put that learner in place of the mean actor, with
         ``"mean_or_latest_learner"`` the learner as it is now. Otherwise the actor stays the
-        CEM mean.
+        CEM mean. With ``"latest_learner"`` the learner as it is now, in any case.
 
         :param learner_parameters: the learner's flat parameters, as evaluated this generation
         :param learner_fitness: its fitness
@@ -71,12 +80,14 @@ class DeployedActor:
             self._set_actor_parameters(self.actor, self.cem.mean)
         if learner_wins and self.deploy == "mean_or_learner":
             self._set_actor_parameters(self.actor, learner_parameters)
-        if learner_wins and self.deploy == "mean_or_latest_learner":
+        if (learner_wins and self.deploy == "mean_or_latest_learner") or self.deploy == "latest_learner":
             self._set_actor_parameters(self.actor, self._learner_parameters())
-        self.deployed_learner = bool(learner_wins and (self.deploy != "mean" or self.learner_migration))
+        self.deployed_learner = self.deploy == "latest_learner" or bool(
+            learner_wins and (self.deploy != "mean" or self.learner_migration)
+        )
         self.logger.record("cem/mean_fitness", float(mean_fitness))
         if self.deploy != "mean":
-            self.logger.record("cem/deployed_learner", int(learner_wins))
+            self.logger.record("cem/deployed_learner", int(self.deployed_learner))
         if self.learner_migration:
             self.logger.record("cem/learner_migrated", int(learner_wins))
 

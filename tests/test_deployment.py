@@ -44,7 +44,7 @@ class AfterEachGeneration(BaseCallback):
     [
         (
             dict(deploy="champion", rl_learner=True),
-            "deploy must be one of ('mean', 'mean_or_learner', 'mean_or_latest_learner'), got 'champion'",
+            "deploy must be one of ('mean', 'mean_or_learner', 'mean_or_latest_learner', 'latest_learner'), got 'champion'",
         ),
         (dict(deploy="mean_or_learner"), "deploy='mean_or_learner' needs rl_learner=True"),
     ],
@@ -157,6 +157,45 @@ def test_the_latest_learner_is_deployed_as_it_is_at_the_generations_end():
         assert not np.array_equal(record["learner"], evaluated_learner)  # it trained on after its evaluation
         np.testing.assert_array_equal(record["actor"], record["learner"] if won else record["mean"])
     assert model.deployed_learner == choices[-1]
+
+
+def test_latest_learner_deploys_the_learner_after_every_gradient_generation_and_trains_as_the_choice_does():
+    def trained(deploy):
+        model = make_model(
+            CEMTD3, env=fixed_reset_pendulum(), rl_learner=True, n_grad=1, learner_updates="online", learner_episodes=1,
+            deploy=deploy, seed=0,
+        )  # fmt: skip
+        choices, compare = [], model._compare_mean_and_learner
+
+        def spy_compare(learner_parameters, learner_fitness, mean_fitness):
+            choices.append(learner_fitness > mean_fitness)
+            return compare(learner_parameters, learner_fitness, mean_fitness)
+
+        model._compare_mean_and_learner = spy_compare
+        after = AfterEachGeneration()
+        model.learn(8 * (POP_SIZE + 2) * EPISODE_STEPS, callback=after)
+        return model, after.records, choices
+
+    latest, records, choices = trained("latest_learner")
+    chosen, chosen_records, chosen_choices = trained("mean_or_latest_learner")
+    assert choices == chosen_choices and any(choices) and not all(choices)  # the mean won some generations
+    # the training is the same: the same CEM means, learners, env steps and replay data
+    assert latest.num_timesteps == chosen.num_timesteps and len(records) == len(chosen_records) == len(choices) + 1
+    for record, chosen_record in zip(records, chosen_records, strict=True):
+        np.testing.assert_array_equal(record["mean"], chosen_record["mean"])
+        np.testing.assert_array_equal(record["learner"], chosen_record["learner"])
+    size = latest.replay_buffer.size()
+    assert size == chosen.replay_buffer.size()
+    np.testing.assert_array_equal(latest.replay_buffer.actions[:size], chosen.replay_buffer.actions[:size])
+    # only the deployed actor differs: the first generation (no learner) acts with the mean, every later one with
+    # the learner as it is at the generation's end, also where the mean won
+    np.testing.assert_array_equal(records[0]["actor"], records[0]["mean"])
+    for won, record, chosen_record in zip(choices, records[1:], chosen_records[1:], strict=True):
+        np.testing.assert_array_equal(record["actor"], record["learner"])
+        np.testing.assert_array_equal(chosen_record["actor"], record["learner"] if won else record["mean"])
+    assert latest.deployed_learner
+    observation = latest.env.reset()
+    np.testing.assert_array_equal(latest.predict(observation)[0], latest.learner_policy().predict(observation)[0])
 
 
 def test_a_saved_model_acts_with_the_deployed_learner_and_mean_policy_with_the_mean(tmp_path):
