@@ -14,7 +14,7 @@ benchmarks/runs.py), so the work can span several sittings. Writes to --out (def
     robustness.png          distance walked and fall rate against the rough terrain's amplitude (0 to 10 cm),
                             mean across seeds with a 95% stratified-bootstrap band
     runs/<algo>/seed_<n>/result.json   per run: evaluation on both terrains, the amplitude sweep, learning curve,
-                            wall time
+                            wall time; for CEM-RL, its CEM mean and its learner tested alone on both terrains
 
     python benchmarks/paper.py --seeds 3 --timesteps 100000 --jobs 2
     python benchmarks/paper.py --seeds 5 --timesteps 200000 --tables tables_200k --out benchmarks/results/paper_300k
@@ -52,6 +52,7 @@ from runs import (
 )
 from stats import iqm_with_interval, mean_with_interval, plot_learning_curves, plot_robustness
 
+from sb3_cem import CEMTD3
 from sb3_cem.evaluation import DEFAULT_SWEEP_MAX, difficulty_sweep, evaluate_env, summarize
 from sb3_cem.zoo import PAPER_ALGOS
 
@@ -103,6 +104,7 @@ def run_and_evaluate(
         "eval_seed": eval_seed,
         "evaluation": evaluation,
         "robustness": robustness_sweep(model, spec, eval_episodes, eval_seed, amplitudes),
+        "actors": actor_evaluations(model, spec, eval_episodes, eval_seed),
         "curve": state["curve"],
         "wall_seconds": state["train_seconds"],
     }
@@ -122,14 +124,42 @@ def robustness_sweep(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: i
     return {"env": ROUGH, "kwarg": SWEEP_KWARG, "points": points}
 
 
-def add_missing_sweeps(
+def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: int) -> dict[str, Any]:
+    """
+    Test a CEM-RL model's other actors alone, with the same rollouts as the deployed one: its CEM mean (when it
+    deploys something else) and its persistent learner (when it has one). Both are trained by the same run on the
+    same data, so the pair compares the evolutionary and the gradient part of one run on both terrains.
+
+    :param model: a trained model
+    :param spec: its run
+    :param eval_episodes: rollouts per terrain
+    :param eval_seed: reset seed of the first rollout
+    :return: ``{"cem_mean": {env_id: summary}, "learner": {...}}`` with the actors it has; ``{}`` for the others
+    """
+    if not isinstance(model, CEMTD3):
+        return {}
+    policies = {}
+    if model.deploy != "mean":
+        policies["cem_mean"] = model.mean_policy()
+    if model.learner_actor is not None:
+        policies["learner"] = model.learner_policy()
+    return {
+        name: {
+            env_id: summarize(evaluate_env(policy, env_id, eval_episodes, eval_seed, env_kwargs=spec.env_kwargs))
+            for env_id in (FLAT, ROUGH)
+        }
+        for name, policy in policies.items()
+    }
+
+
+def add_missing_tests(
     specs: list[RunSpec], results: dict[str, list[dict[str, Any]]], out: Path, amplitudes: list[float], threads: int
 ) -> None:
     """
     Sweep the amplitudes for the finished runs whose result has no sweep at these amplitudes (tested before the
-    sweep existed, or with other amplitudes) while their final model is still there and is the model of that
-    result; update their result.json and ``results`` in place. A result at an earlier budget (``--test-at``), or of
-    a run whose final model is gone, stays as it is.
+    sweep existed, or with other amplitudes), and test the other actors of those without ``actors``, while their
+    final model is still there and is the model of that result; update their result.json and ``results`` in place.
+    A result at an earlier budget (``--test-at``), or of a run whose final model is gone, stays as it is.
 
     :param specs: the runs, in ``run_all``'s order
     :param results: what ``run_all`` returned for them
@@ -146,13 +176,16 @@ def add_missing_sweeps(
         position[spec.key] += 1
         run_dir = out / "runs" / spec.name
         final = run_dir / "final_model.zip"
-        if sweep_amplitudes(result) == amplitudes or not final.exists():
+        needs_sweep, needs_actors = sweep_amplitudes(result) != amplitudes, "actors" not in result
+        if not (needs_sweep or needs_actors) or not final.exists():
             continue
         if read_state(run_dir)["num_timesteps"] != result["trained_timesteps"]:
             continue  # the final model has trained on past this result's budget
-        result["robustness"] = robustness_sweep(
-            load_model(spec.algo, final), spec, result["eval_episodes"], result["eval_seed"], amplitudes
-        )
+        model = load_model(spec.algo, final)
+        if needs_sweep:
+            result["robustness"] = robustness_sweep(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
+        if needs_actors:
+            result["actors"] = actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"])
         write_json_atomically(result_path(run_dir, spec.timesteps), result)
 
 
@@ -182,6 +215,32 @@ def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: lis
             for algo, estimate in mean_with_interval(per_run).items():
                 curves[algo][key].append(estimate)
     return {"amplitudes": amplitudes, "algorithms": curves}
+
+
+def actors_summary(results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """
+    :param results: finished runs per algorithm
+    :return: per algorithm whose runs tested other actors (``actor_evaluations``), per actor (``"deployed"`` and
+        those tested) and terrain, the IQM of the per-run mean rewards with its interval, over the runs that have
+        all of them (``"runs"``)
+    """
+    summary: dict[str, Any] = {}
+    for algo, runs in results.items():
+        tested = [r for r in runs if r.get("actors")]
+        if not tested:
+            continue
+        names = sorted(set.intersection(*(set(r["actors"]) for r in tested)))
+        per_actor = {"deployed": [r["evaluation"] for r in tested], **{n: [r["actors"][n] for r in tested] for n in names}}
+        summary[algo] = {"runs": len(tested), "actors": {}}
+        for env_id in (FLAT, ROUGH):
+            means = {name: [e[env_id]["reward"]["mean"] for e in evaluations] for name, evaluations in per_actor.items()}
+            for name, estimate in iqm_with_interval(means).items():
+                summary[algo]["actors"].setdefault(name, {})[env_id] = {
+                    **estimate,
+                    "per_run_mean_rewards": means[name],
+                    "fall_rate": float(np.mean([e[env_id]["metrics"]["fall_rate"] for e in per_actor[name]])),
+                }
+    return summary
 
 
 def pooled_reward_stats(results: list[dict[str, Any]], env_id: str) -> dict[str, float]:
@@ -259,6 +318,7 @@ def write_summary(
             },
         }
     summary["robustness"] = robustness_summary({a: results[a] for a in algos}, amplitudes)
+    summary["actors"] = actors_summary({a: results[a] for a in algos})
     write_json_atomically(tables_file(out, tables, ".json"), summary)
     (out / f"{tables}.md").write_text(tables_markdown(summary, results) + "\n")
     plot_learning_curves(
@@ -345,7 +405,37 @@ def tables_markdown(summary: dict[str, Any], results: dict[str, list[dict[str, A
                 f" | {fmt(m['cost_of_transport'], 3)} |"
             )
     lines += robustness_table(summary["robustness"], {a: s["runs"] for a, s in summary["algorithms"].items()})
+    lines += actors_table(summary["actors"], {a: s["runs"] for a, s in summary["algorithms"].items()})
     return "\n".join(lines)
+
+
+def actors_table(actors: dict[str, Any], runs: dict[str, int]) -> list[str]:
+    """
+    :param actors: :func:`actors_summary`'s output
+    :param runs: per algorithm, its finished runs
+    :return: the Markdown lines of the table of CEM-RL's actors alone (none when no run tested them)
+    """
+    if not actors:
+        return []
+    lines = [
+        "",
+        "### CEM-RL's actors alone: the deployed one, the CEM mean and the learner of the same runs, IQM [95% CI]",
+        "",
+        "| algorithm | actor | runs tested | flat IQM [95% CI] | rough IQM [95% CI] | rough/flat (IQM)"
+        " | fall rate flat / rough |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for algo, s in actors.items():
+        for name, by_env in s["actors"].items():
+            flat, rough = by_env[FLAT], by_env[ROUGH]
+            retention = rough["iqm"] / flat["iqm"] if flat["iqm"] > 0 else float("nan")
+            lines.append(
+                f"| {row_name(algo)} | {name.replace('_', ' ')} | {s['runs']} of {runs[algo]}"
+                f" | {fmt(flat['iqm'])} [{fmt(flat['ci_low'])}, {fmt(flat['ci_high'])}]"
+                f" | {fmt(rough['iqm'])} [{fmt(rough['ci_low'])}, {fmt(rough['ci_high'])}]"
+                f" | {fmt(retention)} | {fmt(flat['fall_rate'])} / {fmt(rough['fall_rate'])} |"
+            )
+    return lines
 
 
 def with_interval(estimate: dict[str, float]) -> str:
@@ -423,7 +513,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     amplitudes = [float(a) for a in np.linspace(0.0, args.sweep_max, args.sweep_points)]
     worker_args = (args.eval_episodes, args.eval_seed, amplitudes)
     results = run_all(specs, args.out, run_and_evaluate, worker_args, args.jobs, args.threads, ray=args.ray)
-    add_missing_sweeps(specs, results, args.out, amplitudes, args.threads or 1)
+    add_missing_tests(specs, results, args.out, amplitudes, args.threads or 1)
     summary = write_summary(results, args.out, command, amplitudes, args.tables)
     print((args.out / f"{args.tables}.md").read_text())
     return summary

@@ -93,22 +93,57 @@ def test_smoke_sweeps_every_final_model_over_the_terrain_amplitude(smoke_output)
     assert (out / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_a_result_tested_before_the_sweep_gets_it_while_its_model_is_there(smoke_output, tmp_path):
+def test_the_cem_runs_test_their_cem_mean_and_learner_alone_with_the_deployed_actors_rollouts(smoke_output):
+    import quadruped_env  # noqa: F401 (registers the envs)
+    from sb3_cem import CEMTD3
+    from sb3_cem.evaluation import evaluate_env
+
+    out, _ = smoke_output
+    for algo in ("ddpg", "td3", "cem_ddpg", "cem_td3"):  # no learner, and the CEM mean is what they deploy
+        assert json.loads((out / "runs" / algo / "seed_0" / "result.json").read_text())["actors"] == {}
+    run_dir = out / "runs" / "cem_td3_improved" / "seed_1"
+    result = json.loads((run_dir / "result.json").read_text())
+    assert set(result["actors"]) == {"cem_mean", "learner"}
+    model = CEMTD3.load(run_dir / "final_model.zip", device="cpu")
+    for name, policy in (("cem_mean", model.mean_policy()), ("learner", model.learner_policy())):
+        for env_id in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
+            tested = result["actors"][name][env_id]
+            # the deployed actor's protocol: its episode count and reset seeds, on the smoke env
+            replayed = evaluate_env(policy, env_id, 2, result["eval_seed"], env_kwargs={"episode_length": 50})
+            assert [e["reward"] for e in tested["episode_records"]] == pytest.approx([r.reward for r in replayed])
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["actors"]) == {"cem_td3_improved"}
+    actors = summary["actors"]["cem_td3_improved"]
+    assert actors["runs"] == 2 and set(actors["actors"]) == {"deployed", "cem_mean", "learner"}
+    learner_flat = actors["actors"]["learner"]["QuadrupedFlat-v0"]
+    assert learner_flat["per_run_mean_rewards"][1] == result["actors"]["learner"]["QuadrupedFlat-v0"]["reward"]["mean"]
+    assert learner_flat["ci_low"] <= learner_flat["iqm"] <= learner_flat["ci_high"]
+    tables = (out / "tables.md").read_text()
+    assert "### CEM-RL's actors alone" in tables and "| CEM-TD3 improved | learner | 2 of 2 |" in tables
+
+
+def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_its_model_is_there(smoke_output, tmp_path):
     import shutil
 
     out = tmp_path / "paper"
     shutil.copytree(smoke_output[0], out)
     with_model, without_model = out / "runs" / "td3" / "seed_0", out / "runs" / "td3" / "seed_1"
+    cem_run = out / "runs" / "cem_td3_improved" / "seed_0"
     swept = json.loads((with_model / "result.json").read_text())
+    cem_tested = json.loads((cem_run / "result.json").read_text())
     for run_dir in (with_model, without_model):  # results as they were before the sweep existed
         result = json.loads((run_dir / "result.json").read_text())
         del result["robustness"]
         (run_dir / "result.json").write_text(json.dumps(result))
+    result = json.loads((cem_run / "result.json").read_text())
+    del result["actors"]  # as it was before the actors were tested alone
+    (cem_run / "result.json").write_text(json.dumps(result))
     (without_model / "final_model.zip").unlink()
     result = run_paper("--smoke", "--out", str(out))
     assert result.returncode == 0, result.stderr[-3000:]
     assert "10 of 10 runs already done; 0 to run" in result.stdout  # nothing trained again
     assert json.loads((with_model / "result.json").read_text()) == swept  # the same rollouts as the first time
+    assert json.loads((cem_run / "result.json").read_text()) == cem_tested
     assert "robustness" not in json.loads((without_model / "result.json").read_text())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["robustness"]["algorithms"]["td3"]["distance"][0]["runs"] == 1
@@ -149,7 +184,7 @@ def test_a_result_at_an_earlier_budget_is_not_given_the_final_models_sweep(tmp_p
         for spec in paper.make_specs(paper.parse_args(["--smoke", "--algos", "td3"]))
     ]
     results = {"td3": [json.loads(runs.result_path(out / "runs" / spec.name, 150).read_text()) for spec in specs]}
-    paper.add_missing_sweeps(specs, results, out, [0.0, 0.05, 0.1], 1)
+    paper.add_missing_tests(specs, results, out, [0.0, 0.05, 0.1], 1)
     assert "robustness" not in json.loads(early_path.read_text()) and "robustness" not in results["td3"][0]
     assert "robustness" in results["td3"][1]  # seed 1's result at 150 kept the sweep it was tested with
 
