@@ -409,8 +409,9 @@ def test_before_learning_starts_individuals_are_evaluated_and_told_without_gradi
     assert not np.array_equal(model.cem.mean, initial_mean)
 
 
-def test_only_the_first_n_grad_individuals_get_gradient_steps(monkeypatch):
-    model = make_model(CEMTD3, learning_starts=0)
+@pytest.mark.parametrize("n_grad", [1, 2])
+def test_only_the_first_n_grad_individuals_get_gradient_steps(monkeypatch, n_grad):
+    model = make_model(CEMTD3, learning_starts=0, n_grad=n_grad)
     model.learn(GENERATION_STEPS)
     told = {}
     original_tell = model.cem.tell
@@ -431,7 +432,7 @@ def test_only_the_first_n_grad_individuals_get_gradient_steps(monkeypatch):
     model.learn(GENERATION_STEPS, reset_num_timesteps=False)
     sampled = asked["population"].astype(np.float32)
     changed = [not np.array_equal(told["solutions"][i], sampled[i]) for i in range(POP_SIZE)]
-    assert changed == [True, True, False, False]
+    assert changed == [i < n_grad for i in range(POP_SIZE)]
 
 
 def test_fitness_is_the_episode_return_of_each_individual(monkeypatch):
