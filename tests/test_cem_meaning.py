@@ -45,6 +45,8 @@ CASES = {
     "CEMDDPG": (ALGOS[1], 1, {}),
     "CEMTD3-2-envs": (CEMTD3, 2, {}),  # the batched rollout: one forward of the stacked individuals per step
     "CEMTD3-learner": (CEMTD3, 1, dict(rl_learner=True, learner_episodes=1)),  # noisy exploration is not fitness
+    # a learner trained during the rollouts: only its exploration follows its weights, the individuals keep theirs
+    "CEMTD3-online-learner": (CEMTD3, 1, dict(rl_learner=True, learner_episodes=1, learner_updates="online")),
 }
 
 
