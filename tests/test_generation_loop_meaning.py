@@ -126,3 +126,28 @@ def test_an_env_idle_before_a_live_one_does_not_keep_that_one_from_its_latest_we
             np.testing.assert_allclose(actions[1], expected, atol=1e-6)
             checked += 1
     assert checked >= 5
+
+
+@pytest.mark.parametrize("updates", ["generation", "online"])
+def test_the_learners_fitness_and_losses_are_logged_in_the_gradient_generations_only(monkeypatch, updates):
+    from stable_baselines3.common.logger import Logger
+
+    model = make_model(CEMTD3, rl_learner=True, n_grad=1, learner_updates=updates)
+    logged, record = [], Logger.record
+
+    def spy(self, key, value, exclude=None):
+        logged.append((model.cem.generation, key, value))  # the generation is counted by tell, before the logs
+        record(self, key, value, exclude)
+
+    monkeypatch.setattr(Logger, "record", spy)
+    model.learn(3 * GENERATION_STEPS)  # generation 1 without gradient steps (learning_starts), 2 and 3 with
+
+    def values(generation, key):
+        return [value for g, k, value in logged if g == generation and k == key]
+
+    assert model.cem.generation == 3
+    assert values(1, "cem/learner_fitness") == values(1, "train/learner_critic_loss") == []
+    for generation in (2, 3):
+        (loss,) = values(generation, "train/learner_critic_loss")
+        assert np.isfinite(loss) and loss > 0  # the mean of the updates' losses of this generation, none lost
+        assert len(values(generation, "cem/learner_fitness")) == 1
