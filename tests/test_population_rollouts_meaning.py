@@ -7,10 +7,19 @@ that benchmarks/mutation.py found alive (benchmarks/results/mutation/summary.md)
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from tiny_cem import GENERATION_STEPS, EvaluatedPopulations, actions_of, fixed_reset_pendulum, make_model, one_torch_thread  # noqa: F401
+from tiny_cem import (
+    GENERATION_STEPS,
+    POP_SIZE,
+    EvaluatedPopulations,
+    actions_of,
+    fixed_reset_pendulum,
+    make_model,
+    one_torch_thread,  # noqa: F401  (autouse fixture)
+)
 
 import quadruped_env
 from sb3_cem import CEMTD3
@@ -150,3 +159,37 @@ def test_one_envs_observation_is_its_own_row_with_the_batch_dimension_kept():
         assert th.equal(PopulationEvaluation._select_env(batch, index), batch[index][None])
     selected = PopulationEvaluation._select_env({"a": batch, "b": batch[:, 0]}, 2)
     assert th.equal(selected["a"], batch[2][None]) and th.equal(selected["b"], batch[2, 0][None])
+
+
+class CountingResets(gym.Wrapper):
+    """Counts the env's resets in a shared list (one entry per reset)."""
+
+    def __init__(self, env: gym.Env, resets: list):
+        super().__init__(env)
+        self.resets = resets
+
+    def reset(self, **kwargs):
+        self.resets.append(1)
+        return self.env.reset(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "n_envs, kwargs",
+    [
+        (1, dict(fitness_horizon=7)),  # the gradient generations' rollouts are cut mid-episode, and reset there
+        (2, {}),  # both envs end their last episodes together: the vec env has reset them already
+    ],
+)
+def test_every_rollout_starts_from_one_reset_and_a_generation_is_not_reset_again(n_envs, kwargs):
+    # A reset costs (the rough terrain draws a new field at each) and draws from the env's generator: a generation
+    # that ends with every env at a fresh episode starts the next from there.
+    resets: list[int] = []
+    env = DummyVecEnv([lambda: CountingResets(fixed_reset_pendulum(), resets) for _ in range(n_envs)])
+    model = make_model(CEMTD3, env=env, **kwargs)
+    model.learn(1)  # the first generation (before learning_starts): whole episodes
+    before, generations = len(resets), model.cem.generation
+    model.learn(3 * GENERATION_STEPS, reset_num_timesteps=False)
+    later = model.cem.generation - generations
+    assert later >= 3 and model._n_critic_updates > 0
+    # one reset ends each rollout (an episode's end, or the cut of a fitness horizon), and no other
+    assert len(resets) - before == later * POP_SIZE
