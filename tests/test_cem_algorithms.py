@@ -514,7 +514,7 @@ class NanRewardAfter(gym.Wrapper):
 
 def test_non_finite_fitness_raises_naming_the_generation():
     model = CEMTD3("MlpPolicy", NanRewardAfter(short_pendulum(), GENERATION_STEPS), seed=0, **TINY)
-    with pytest.raises(FloatingPointError, match="^CEM-RL generation 1: a fitness value is not finite"):
+    with pytest.raises(FloatingPointError, match=r"^CEM-RL generation 1: a fitness value is not finite"):
         model.learn(3 * GENERATION_STEPS)
 
 

@@ -151,3 +151,14 @@ def test_the_learners_fitness_and_losses_are_logged_in_the_gradient_generations_
         (loss,) = values(generation, "train/learner_critic_loss")
         assert np.isfinite(loss) and loss > 0  # the mean of the updates' losses of this generation, none lost
         assert len(values(generation, "cem/learner_fitness")) == 1
+
+
+@pytest.mark.parametrize("warmup", ["none", "random"])
+def test_the_first_generation_without_data_has_neither_gradient_steps_nor_the_learner(monkeypatch, warmup):
+    # learning_starts=0: after a random warm-up of 0 steps too, there is nothing to train on yet
+    model = make_model(CEMTD3, rl_learner=True, n_grad=1, warmup=warmup, learning_starts=0)
+    evaluated, asked, ask = EvaluatedPopulations(model), [], model.cem.ask
+    monkeypatch.setattr(model.cem, "ask", lambda: asked.append(ask()) or asked[-1])
+    model.learn(1)
+    assert model.cem.generation == 1 and model._n_critic_updates == 0
+    np.testing.assert_array_equal(evaluated.populations[0], asked[0].astype(np.float32))  # the samples only

@@ -19,6 +19,7 @@ from tiny_cem import (
     fixed_reset_pendulum,
     make_model,
     one_torch_thread,  # noqa: F401  (autouse fixture)
+    replayed_return,
 )
 
 from sb3_cem import CEMDDPG, CEMTD3
@@ -153,3 +154,13 @@ def test_a_horizon_on_several_envs_is_refused(tmp_path):
 def test_a_horizon_with_ray_rollout_workers_is_refused():
     with pytest.raises(ValueError, match="fitness_horizon needs in-process rollouts"):
         make_model(CEMTD3, fitness_horizon=HORIZON, rollout_workers=2)
+
+
+def test_plain_cem_scores_whole_episodes_with_a_fitness_horizon_as_it_has_no_trained_critic():
+    model = make_model(CEMTD3, env=fixed_reset_pendulum(), n_grad=0, fitness_horizon=HORIZON)
+    evaluated, told = EvaluatedPopulations(model), told_fitness(model)
+    model.learn(3 * POP_SIZE * EPISODE_STEPS)
+    assert len(told) == 3 and model.num_timesteps == 3 * POP_SIZE * EPISODE_STEPS  # no rollout cut at H steps
+    assert model._n_critic_updates == 0
+    for population, fitness in zip(evaluated.populations, told, strict=True):
+        np.testing.assert_allclose(fitness, [replayed_return(model, individual) for individual in population], rtol=1e-5)
