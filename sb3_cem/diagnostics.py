@@ -89,13 +89,19 @@ def make_probe_env(env: VecEnv) -> gym.Env | None:
     :param env: the training env
     :return: a fresh env made from the training env's registered spec (the same id and keyword arguments),
         for the mean actor's diagnostic episode, or None when the env is not registered (an env may carry a
-        spec of its own that names no registered id, as SB3's BitFlippingEnv does)
+        spec of its own that names no registered id, as SB3's BitFlippingEnv does) or when the env made has other
+        observation or action spaces than the training env (a wrapper applied after ``gym.make``, which the spec
+        does not know). A wrapper that keeps the spaces but changes rewards or dynamics is not seen.
     """
     spec = env.get_attr("spec", indices=[0])[0]
     if spec is None or spec.id not in gym.registry:
         return None
     # Not gym.make(spec): that would also re-create the training env's wrappers, which SB3's Monitor forbids.
-    return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **spec.kwargs)
+    probe = gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **spec.kwargs)
+    if probe.observation_space != env.observation_space or probe.action_space != env.action_space:
+        probe.close()
+        return None
+    return probe
 
 
 def probe_episode(

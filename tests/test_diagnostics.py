@@ -4,10 +4,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
 from tiny_cem import ALGOS, EPISODE_STEPS, GENERATION_STEPS, make_model, one_torch_thread  # noqa: F401
 
 from sb3_cem import CEMTD3
-from sb3_cem.diagnostics import dead_unit_fraction, discounted_return, probe_episode
+from sb3_cem.diagnostics import dead_unit_fraction, discounted_return, make_probe_env, probe_episode
 from sb3_cem.population import SATURATION_MARGIN
 
 DIAGNOSTIC_TAGS = (
@@ -243,3 +244,14 @@ def test_an_env_with_an_unregistered_spec_trains_without_the_probe_episode(monke
     model.learn(2 * GENERATION_STEPS)
     assert "cem/dead_units" in recorded  # the other diagnostics are there
     assert "cem/q_estimate" not in recorded and "cem/q_mc_return" not in recorded
+
+
+def test_the_probe_episode_is_left_out_for_an_env_wrapped_after_gym_make_with_other_spaces(monkeypatch):
+    # the registry re-makes Pendulum-v1 without the wrapper: its (3,) observations are not the policy's (3, 1)
+    env = gym.wrappers.ReshapeObservation(registered_short_pendulum(), (3, 1))
+    assert make_probe_env(DummyVecEnv([lambda: registered_short_pendulum()])) is not None
+    assert make_probe_env(DummyVecEnv([lambda: env])) is None
+    model = make_model(CEMTD3, env=env)
+    values = recorded_values(monkeypatch)
+    model.learn(3 * GENERATION_STEPS)  # trains, with the other diagnostics
+    assert "cem/sample_fitness_mean" in values and "cem/q_estimate" not in values

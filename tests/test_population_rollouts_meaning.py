@@ -45,10 +45,16 @@ def test_rollout_noise_is_drawn_per_action_component_and_clipped_to_the_box():
         assert np.ptp((stored - clean)[row][inside[row]]) > 0
 
 
-def test_on_parallel_envs_the_mean_actor_filling_an_idle_env_acts_without_noise():
-    env = DummyVecEnv([lambda steps=steps: Monitor(gym.make("Pendulum-v1", max_episode_steps=steps)) for steps in (20, 25)])
+@pytest.mark.parametrize("observation_shape", [None, (3, 1)])  # (3, 1): not the batched rollout (1-D only)
+def test_on_parallel_envs_the_mean_actor_filling_an_idle_env_acts_without_noise(observation_shape):
+    def make(steps):
+        env = gym.make("Pendulum-v1", max_episode_steps=steps)
+        return Monitor(gym.wrappers.ReshapeObservation(env, observation_shape) if observation_shape else env)
+
+    env = DummyVecEnv([lambda steps=steps: make(steps) for steps in (20, 25)])
     model = CEMTD3("MlpPolicy", env, seed=0, pop_size=4, n_grad=2, learning_starts=40, rollout_noise=0.5,
                    policy_kwargs=dict(net_arch=[16, 16]))  # fmt: skip
+    assert (model._rollout_layout is None) == (observation_shape is not None)
     mean_actor = model._get_actor_parameters(model.actor)
     model.learn(1)
     # env 0 scores individuals 0 and 2 (steps 0-39), then runs the mean actor while env 1 finishes (steps 40-49)
