@@ -162,3 +162,14 @@ def test_the_first_generation_without_data_has_neither_gradient_steps_nor_the_le
     model.learn(1)
     assert model.cem.generation == 1 and model._n_critic_updates == 0
     np.testing.assert_array_equal(evaluated.populations[0], asked[0].astype(np.float32))  # the samples only
+
+
+def test_a_generation_starting_at_exactly_learning_starts_has_no_gradient_steps_as_in_the_reference():
+    # es_grad.py trains once total_steps > start_steps (benchmarks/README: the reference loop)
+    model = make_model(CEMTD3, learning_starts=GENERATION_STEPS)
+    model.learn(GENERATION_STEPS)
+    assert model.num_timesteps == model.learning_starts
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert model.cem.generation == 2 and model._n_critic_updates == 0
+    model.learn(GENERATION_STEPS, reset_num_timesteps=False)
+    assert model.cem.generation == 3 and model._n_critic_updates > 0
