@@ -258,6 +258,39 @@ def restore_progress(target: str, work: Path, progress: Path) -> bool:
     return restored
 
 
+# The generation step of ``mutmut run`` (mutmut 3.10.0's _run) without its test run. A scratch copy rebuilt from
+# saved verdicts has only the .meta files; where every mutant is checked already, no ``mutmut run`` follows, and
+# ``mutmut show`` and ``--recheck`` need the mutated sources. mutmut keeps the verdicts of unchanged functions.
+GENERATE_MUTANTS = """
+import os
+from mutmut.__main__ import copy_also_copy_files, copy_src_dir, create_mutants, setup_source_paths
+from mutmut.__main__ import store_lines_covered_by_tests
+from mutmut.configuration import config, get_mutants_dir
+from mutmut.mutation.trampoline import set_mutant_under_test
+set_mutant_under_test("mutant_generation")
+config()
+os.makedirs(get_mutants_dir(), exist_ok=True)
+copy_src_dir()
+copy_also_copy_files()
+setup_source_paths()
+store_lines_covered_by_tests()
+create_mutants(1)
+"""
+
+
+def generate_mutants(work: Path, env: dict[str, str]) -> None:
+    """
+    Write the target's mutated sources into its scratch copy, testing none (verdicts already there are kept for the
+    functions whose source is unchanged).
+
+    :param work: the target's scratch copy, with its pyproject.toml
+    :param env: the environment to run mutmut's generation in
+    """
+    result = subprocess.run([sys.executable, "-c", GENERATE_MUTANTS], cwd=work, env=env, capture_output=True, text=True)
+    if result.returncode != 0:
+        sys.exit(f"mutmut's mutant generation failed in {work}:\n{result.stderr}")
+
+
 def run_mutmut(run: list[str], work: Path, env: dict[str, str], target: str, progress: Path) -> None:
     """
     Run mutmut, saving the verdicts to ``progress`` every ``SAVE_EVERY_S`` seconds and at its end.
@@ -425,6 +458,7 @@ def main() -> None:
                 if not restore_progress(args.target, work, progress):
                     sys.exit(f"nothing to continue: neither {work} nor {progress} holds a run of {args.target}")
             write_config(args.target, work)
+            generate_mutants(work, env)
             names = [name for name, status in collect(work, spec["names"]).items() if status == "not checked"]
         else:
             prepare(args.target, work)

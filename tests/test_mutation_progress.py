@@ -2,6 +2,7 @@
 endless mutants stop at a per-test timeout."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -101,3 +102,32 @@ def test_the_saved_verdicts_are_not_git_ignored_where_the_scratch_copies_are():
     ignored = subprocess.run(["git", "check-ignore", "-q", saved], cwd=REPO).returncode
     assert ignored == 1, f"{saved} is git-ignored: the verdicts would not be committed"
     assert subprocess.run(["git", "check-ignore", "-q", "mutants/cem_td3/pyproject.toml"], cwd=REPO).returncode == 0
+
+
+def test_a_scratch_copy_rebuilt_from_saved_verdicts_gets_its_mutants_back_with_the_verdicts_kept(tmp_path):
+    # every mutant already checked: no `mutmut run` follows the rebuild, and `mutmut show` and --recheck need the
+    # mutated sources (they were missing, and the report lost every diff)
+    pytest.importorskip("mutmut")
+    work, progress, fresh = tmp_path / "work", tmp_path / "progress", tmp_path / "fresh"
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    mutation.prepare("sep_cem", work)
+    mutation.generate_mutants(work, env)
+    meta = work / "mutants" / "sb3_cem" / "sep_cem.py.meta"
+    data = json.loads(meta.read_text())
+    names = sorted(data["exit_code_by_key"])
+    assert len(names) > 10 and all(code is None for code in data["exit_code_by_key"].values())
+    data["exit_code_by_key"] = {name: (0 if name == names[0] else 1) for name in names}  # one survivor
+    meta.write_text(json.dumps(data))
+    mutation.save_progress("sep_cem", work, progress)
+
+    mutation.prepare("sep_cem", fresh)
+    assert mutation.restore_progress("sep_cem", fresh, progress)
+    assert not (fresh / "mutants" / "sb3_cem" / "sep_cem.py").exists()
+    mutation.generate_mutants(fresh, env)
+    assert "__mutmut_" in (fresh / "mutants" / "sb3_cem" / "sep_cem.py").read_text()
+    restored = json.loads((fresh / "mutants" / "sb3_cem" / "sep_cem.py.meta").read_text())["exit_code_by_key"]
+    assert restored == data["exit_code_by_key"]
+    mutmut = str(Path(sys.executable).parent / "mutmut")
+    shown = subprocess.run([mutmut, "show", names[0]], cwd=fresh, env=env, capture_output=True, text=True)
+    assert shown.returncode == 0, shown.stderr
+    assert "--- sb3_cem/sep_cem.py" in shown.stdout and "\n+" in shown.stdout
