@@ -199,3 +199,29 @@ def test_every_rollout_starts_from_one_reset_and_a_generation_is_not_reset_again
     assert later >= 3 and model._n_critic_updates > 0
     # one reset ends each rollout (an episode's end, or the cut of a fitness horizon), and no other
     assert len(resets) - before == later * POP_SIZE
+
+
+class ColumnAction(gym.ActionWrapper):
+    """Pendulum with a ``(1, 1)`` action Box: each action must reach the env in that shape."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        box = env.action_space
+        self.action_space = gym.spaces.Box(box.low.reshape(1, 1), box.high.reshape(1, 1), dtype=box.dtype)
+
+    def action(self, action):
+        assert np.shape(action) == (1, 1), f"an action of shape {np.shape(action)} for a (1, 1) action Box"
+        return np.reshape(action, (1,))
+
+
+@pytest.mark.parametrize("observation_shape", [None, (3, 1)])  # (3, 1): not the batched rollout
+def test_on_parallel_envs_each_env_receives_actions_in_its_action_boxs_shape(observation_shape):
+    def make():
+        env = ColumnAction(gym.make("Pendulum-v1", max_episode_steps=20))
+        return Monitor(gym.wrappers.ReshapeObservation(env, observation_shape) if observation_shape else env)
+
+    env = DummyVecEnv([make, make])
+    model = CEMTD3("MlpPolicy", env, seed=0, pop_size=4, n_grad=2, learning_starts=40,
+                   policy_kwargs=dict(net_arch=[16, 16]))  # fmt: skip
+    model.learn(1)
+    assert model.num_timesteps == 4 * 20
