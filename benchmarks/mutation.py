@@ -356,7 +356,7 @@ def recheck(
     :param statuses: the mutants to consider and their statuses
     :param test_files: pytest's arguments: test files or test ids
     :param env: the environment of the test processes
-    :param rerun: the statuses rerun
+    :param rerun: the statuses rerun ("survived" also reruns the "survived (recheck)" ones)
     :param timeout: seconds a rerun may take before its mutant keeps its status
     :param pytest_args: further pytest arguments (the target's)
     :return: ``statuses`` with each rerun mutant that the files kill marked "killed (recheck)", and each former
@@ -369,7 +369,7 @@ def recheck(
         sys.exit(f"{' '.join(test_files)} fail on the unmutated code:\n{clean.stdout[-3000:]}")
     rechecked = dict(statuses)
     for name, status in statuses.items():
-        if status not in rerun:
+        if status.removesuffix(" (recheck)") not in rerun:  # a former timeout or segfault that survived a recheck too
             continue
         try:
             run = subprocess.run(
@@ -379,7 +379,7 @@ def recheck(
             continue
         if run.returncode != 0:
             rechecked[name] = "killed (recheck)"
-        elif status != "survived":
+        elif status in ("timeout", "segfault"):
             rechecked[name] = "survived (recheck)"
     changed = {name: status for name, status in rechecked.items() if status != statuses[name]}
     path = work / RECHECKED
@@ -422,7 +422,8 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument(
         "--statuses", nargs="+", default=["survived"], choices=["survived", "timeout", "segfault"],
-        help="with --recheck: the mutmut statuses rerun (timeout and segfault: in a fresh process, to tell real ones)",
+        help="with --recheck: the mutmut statuses rerun (timeout and segfault: in a fresh process, to tell real ones; "
+        "survived: also those that a recheck found survivors)",
     )  # fmt: skip
     args = parser.parse_args()
 

@@ -131,3 +131,31 @@ def test_a_scratch_copy_rebuilt_from_saved_verdicts_gets_its_mutants_back_with_t
     shown = subprocess.run([mutmut, "show", names[0]], cwd=fresh, env=env, capture_output=True, text=True)
     assert shown.returncode == 0, shown.stderr
     assert "--- sb3_cem/sep_cem.py" in shown.stdout and "\n+" in shown.stdout
+
+
+def test_a_recheck_reruns_survivors_and_former_timeouts_and_records_what_the_test_files_say(tmp_path):
+    # a stand-in for the scratch copy: one test file that fails under the mutants named in it
+    work = tmp_path / "work"
+    (work / "mutants" / "probe").mkdir(parents=True)
+    (work / "mutants" / "probe" / "test_probe.py").write_text(
+        "import os\n\n\ndef test_probe():\n"
+        "    assert os.environ['MUTANT_UNDER_TEST'] not in ('m__mutmut_1', 'm__mutmut_2', 'm__mutmut_5')\n"
+    )
+    statuses = {
+        "m__mutmut_1": "survived (recheck)",  # a former segfault that passed the target's own list
+        "m__mutmut_2": "timeout",
+        "m__mutmut_3": "segfault",
+        "m__mutmut_4": "survived",
+        "m__mutmut_5": "killed",
+    }
+    rerun = ("survived", "timeout", "segfault")
+    rechecked = mutation.recheck(work, statuses, ["probe/test_probe.py"], dict(os.environ), rerun)
+    assert rechecked == {
+        "m__mutmut_1": "killed (recheck)",
+        "m__mutmut_2": "killed (recheck)",
+        "m__mutmut_3": "survived (recheck)",  # the tests pass: mutmut's segfault was a child stopped on a busy machine
+        "m__mutmut_4": "survived",
+        "m__mutmut_5": "killed",  # not rerun
+    }
+    saved = json.loads((work / mutation.RECHECKED).read_text())
+    assert saved == {name: rechecked[name] for name in ("m__mutmut_1", "m__mutmut_2", "m__mutmut_3")}

@@ -163,8 +163,9 @@ def test_one_envs_observation_is_its_own_row_with_the_batch_dimension_kept():
     batch = th.arange(12.0).reshape(3, 2, 2)
     for index in range(3):
         assert th.equal(PopulationEvaluation._select_env(batch, index), batch[index][None])
-    selected = PopulationEvaluation._select_env({"a": batch, "b": batch[:, 0]}, 2)
-    assert th.equal(selected["a"], batch[2][None]) and th.equal(selected["b"], batch[2, 0][None])
+    for index in range(3):
+        selected = PopulationEvaluation._select_env({"a": batch, "b": batch[:, 0]}, index)
+        assert th.equal(selected["a"], batch[index][None]) and th.equal(selected["b"], batch[index, 0][None])
 
 
 class CountingResets(gym.Wrapper):

@@ -52,8 +52,14 @@ def test_an_env_whose_episodes_never_end_is_a_clear_error_not_an_endless_loop(al
 
     never_ending = gym.make("Pendulum-v1").unwrapped  # no TimeLimit: Pendulum never terminates
     model = make_model(algo, env=never_ending, episode_step_limit=500)
-    with pytest.raises(ValueError, match=r"individual 0 has run 500 steps without ending .*TimeLimit"):
+    message = (
+        "an episode of individual 0 has run 500 steps without ending (episode_step_limit=500): CEM-RL scores whole "
+        "episodes; give the env a time limit (gymnasium.wrappers.TimeLimit, max_episode_steps) or raise "
+        "episode_step_limit"
+    )
+    with pytest.raises(ValueError) as error:
         model.learn(1000)
+    assert str(error.value) == message
 
 
 def test_episode_step_limit_is_checked():
