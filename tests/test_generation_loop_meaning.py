@@ -173,3 +173,15 @@ def test_a_generation_starting_at_exactly_learning_starts_has_no_gradient_steps_
     assert model.cem.generation == 2 and model._n_critic_updates == 0
     model.learn(GENERATION_STEPS, reset_num_timesteps=False)
     assert model.cem.generation == 3 and model._n_critic_updates > 0
+
+
+def test_a_later_individual_of_equal_fitness_does_not_replace_the_best_one_as_argmax_over_all_generations():
+    # the best individual is np.argmax over every evaluated individual (test_cem_meaning): the first of equals
+    model = make_model(CEMTD3)
+    first, later = np.full(3, 1.0), np.full(3, 2.0)
+    model._update_best_individual(np.stack([first, later]), np.array([5.0, 4.0]), False)
+    model._update_best_individual(np.stack([later, later]), np.array([5.0, 5.0]), False)
+    np.testing.assert_array_equal(model.best_individual, first)
+    assert model.best_fitness == 5.0
+    model._update_best_individual(np.stack([first, later]), np.array([5.0, 6.0]), False)
+    np.testing.assert_array_equal(model.best_individual, later)
