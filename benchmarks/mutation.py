@@ -102,6 +102,7 @@ TARGETS = {
                     "callback_sees_every_env_step_with_sb3_locals",
                     "callback_returning_false_stops_training_at_once",
                     "gradient_budget_per_generation",
+                    "gradient_steps_on_a_non_finite_critic_raise_naming_the_generation",
                 )
             ),
             *(
@@ -116,6 +117,7 @@ TARGETS = {
                     "rollout_noise_perturbs_every_individuals_actions_only_when_asked",
                     "online_learner_is_trained_once_per_rollout_env_step_and_never_in_a_block",
                     "learner_exploration_acts_with_its_latest_weights_only_when_it_learns_online",
+                    "learner_pull_moves_the_learner_towards_the_best_individual_when_it_is_not_the_best",
                 )
             ),
             "tests/test_sb3_contract.py::test_an_env_whose_episodes_never_end_is_a_clear_error_not_an_endless_loop",
@@ -123,9 +125,13 @@ TARGETS = {
             # written for the survivors of the first runs
             "tests/test_generation_loop_meaning.py",
             "tests/test_population_rollouts_meaning.py",
-            "tests/test_diagnostics.py::test_saturation_counts_actions_at_the_box_limits",
-            # the remote branch of _evaluate_population (Ray workers start in seconds: the one test that runs them)
+            # the files that killed the survivors of the 2026-12-23 run (summary.md)
+            "tests/test_diagnostics.py",
+            "tests/test_deployment.py",
+            "tests/test_horizon_fitness.py",
+            # the remote branch of _evaluate_population (Ray workers start in seconds: the two tests that run them)
             "tests/test_remote_rollouts.py::test_rollouts_on_ray_train_the_same_model_as_in_process_and_stop_where_it_stops",
+            "tests/test_remote_rollouts.py::test_rollout_noise_perturbs_the_actions_on_the_workers",
         ],
         # A mutant that loops forever fails the test it hangs in after this many seconds (pytest-timeout), a kill;
         # mutmut's own CPU-time limit (15x the covering tests' time) stays a backstop. (A 2x limit, tried first,
