@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from runs import (
     RunSpec,
     check_run_arguments,
+    finished_specs,
     gradient_path,
     load_model,
     read_state,
@@ -459,6 +460,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     command = " ".join(["python", "benchmarks/cem_ablation.py", *(argv if argv is not None else sys.argv[1:])])
     specs = make_specs(args)
+    if args.tabulate_only:
+        specs = finished_specs(specs, args.out)
     results = run_all(specs, args.out, run_and_evaluate, (args.eval_episodes,), args.jobs, args.threads, ray=args.ray)
     # the generation diagnostics are read again from every run's TensorBoard logs, so that runs finished by an
     # older version of this script are tabulated with the same columns

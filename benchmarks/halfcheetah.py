@@ -29,6 +29,7 @@ from runs import (
     add_row_arguments,
     check_row_arguments,
     check_run_arguments,
+    finished_specs,
     load_model,
     read_state,
     row_gradient_path,
@@ -151,6 +152,8 @@ def main(argv: list[str] | None = None) -> None:
     command = " ".join(["python", "benchmarks/halfcheetah.py", *(argv if argv is not None else sys.argv[1:])])
     smoke_hyperparams = {"learning_starts": 50, "batch_size": 32, "policy_kwargs": "dict(net_arch=[32, 32])"}
     specs = row_specs(args, ENV_ID, smoke_hyperparams, {"max_episode_steps": 50})
+    if args.tabulate_only:
+        specs = finished_specs(specs, args.out)
     results = run_all(specs, args.out, run_and_evaluate, (args.eval_episodes,), args.jobs, args.threads, ray=args.ray)
     write_summary(results, args.out, command, args.tables)
     print((args.out / f"{args.tables}.md").read_text())

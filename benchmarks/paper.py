@@ -38,6 +38,7 @@ from runs import (
     add_row_arguments,
     check_row_arguments,
     check_run_arguments,
+    finished_specs,
     load_model,
     read_state,
     result_path,
@@ -510,6 +511,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     command = " ".join(["python", "benchmarks/paper.py", *(argv if argv is not None else sys.argv[1:])])
     specs = make_specs(args)
+    if args.tabulate_only:
+        specs = finished_specs(specs, args.out)
     amplitudes = [float(a) for a in np.linspace(0.0, args.sweep_max, args.sweep_points)]
     worker_args = (args.eval_episodes, args.eval_seed, amplitudes)
     results = run_all(specs, args.out, run_and_evaluate, worker_args, args.jobs, args.threads, ray=args.ray)

@@ -25,6 +25,7 @@ import importlib.util
 import json
 import os
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -576,6 +577,25 @@ def run_all(
     return results
 
 
+def finished_specs(specs: list[RunSpec], out: Path) -> list[RunSpec]:
+    """
+    The runs that have a result for every budget they are tested at (``--tabulate-only``); prints the others, and
+    exits with status 2 when none has.
+
+    :param specs: the runs of the command line
+    :param out: the benchmark's output folder
+    :return: the finished ones, in the same order
+    """
+    finished = [spec for spec in specs if is_finished(out / "runs" / spec.name, spec)]
+    left_out = [spec.name for spec in specs if spec not in finished]
+    if not finished:
+        print(f"--tabulate-only: none of the {len(specs)} runs has finished in {out}", file=sys.stderr)
+        sys.exit(2)
+    if left_out:
+        print(f"--tabulate-only: {len(left_out)} of {len(specs)} runs not finished, left out: {' '.join(left_out)}")
+    return finished
+
+
 def run_arguments(description: str, default_out: Path) -> argparse.ArgumentParser:
     """
     :param description: the benchmark's one-line description
@@ -609,6 +629,11 @@ def run_arguments(description: str, default_out: Path) -> argparse.ArgumentParse
     parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores // jobs)")
     parser.add_argument("--out", type=Path, default=default_out, help="output folder")
     parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    parser.add_argument(
+        "--tabulate-only",
+        action="store_true",
+        help="train nothing: the tables of the runs finished so far (a row with the runs it has), the others listed",
+    )
     parser.add_argument(
         "--ray",
         metavar="ADDRESS",

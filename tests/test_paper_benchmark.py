@@ -213,6 +213,27 @@ def test_named_tables_are_written_beside_the_default_ones_and_leave_them_alone(s
     assert (out / "td3_only_learning_curves.png").stat().st_size > 0 and (out / "td3_only_robustness.png").exists()
 
 
+def test_tabulate_only_trains_nothing_and_tabulates_the_finished_runs(smoke_output, tmp_path):
+    # an experiment over several sittings: the tables of what has finished, without starting the rest
+    import shutil
+
+    out = tmp_path / "paper"
+    shutil.copytree(smoke_output[0], out)
+    unfinished = out / "runs" / "td3" / "seed_1"
+    (unfinished / "result.json").unlink()
+    shutil.rmtree(out / "runs" / "ddpg")
+    result = run_paper("--smoke", "--tabulate-only", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "3 of 10 runs not finished, left out: ddpg/seed_0 ddpg/seed_1 td3/seed_1" in result.stdout
+    assert not (unfinished / "result.json").exists() and not (out / "runs" / "ddpg").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert "ddpg" not in summary["algorithms"] and summary["algorithms"]["td3"]["seeds"] == [0]
+    assert summary["algorithms"]["cem_td3"]["seeds"] == [0, 1]
+    assert "| TD3 | 1 |" in (out / "tables.md").read_text()
+    nothing = run_paper("--smoke", "--tabulate-only", "--out", str(tmp_path / "empty"))
+    assert nothing.returncode == 2 and "--tabulate-only: none of the 10 runs has finished" in nothing.stderr
+
+
 def test_bad_arguments_exit_with_status_2():
     result = run_paper("--jobs", "64")
     assert result.returncode == 2 and "--jobs=64" in result.stderr
