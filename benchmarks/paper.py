@@ -14,7 +14,9 @@ benchmarks/runs.py), so the work can span several sittings. Writes to --out (def
     robustness.png          distance walked and fall rate against the rough terrain's amplitude (0 to 10 cm),
                             mean across seeds with a 95% stratified-bootstrap band
     runs/<algo>/seed_<n>/result.json   per run: evaluation on both terrains, the amplitude sweep, learning curve,
-                            wall time; for CEM-RL, its CEM mean and its learner tested alone on both terrains
+                            wall time; for CEM-RL, its CEM mean and its learner tested alone on both terrains,
+                            and with a learner, both actors' validation returns (5 flat episodes from seed 1000:
+                            sb3_cem.validated_deployment's choice)
 
     python benchmarks/paper.py --seeds 3 --timesteps 100000 --jobs 2
     python benchmarks/paper.py --seeds 5 --timesteps 200000 --tables tables_200k --out benchmarks/results/paper_300k
@@ -55,11 +57,15 @@ from stats import iqm_with_interval, mean_with_interval, plot_learning_curves, p
 
 from sb3_cem import CEMTD3
 from sb3_cem.evaluation import DEFAULT_SWEEP_MAX, difficulty_sweep, evaluate_env, summarize
+from sb3_cem.validated_deployment import validation_env, validation_returns
 from sb3_cem.zoo import PAPER_ALGOS
 
 FLAT, ROUGH = "QuadrupedFlat-v0", "QuadrupedRough-v0"
 #: The difficulty of the robustness curve: QuadrupedRough-v0's terrain amplitude (m; the env's own is 0.05).
 SWEEP_KWARG = "terrain_amplitude"
+#: The validation of a CEM-RL model with a learner (sb3_cem.validated_deployment): deterministic episodes per actor on
+#: the training terrain, and the reset seed of the first, far from the test rollouts' (eval_seed + 0..9).
+VALIDATION_EPISODES, VALIDATION_SEED = 5, 1000
 #: The paper's tables (one run per algorithm, 10 rollouts per terrain): mean, std, median, best reward.
 PAPER_RESULTS: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "ddpg": {FLAT: (4610.40, 9081.59, 310.99, 23211.50), ROUGH: (-1016.32, 1686.21, -613.39, 254.36)},
@@ -106,6 +112,7 @@ def run_and_evaluate(
         "evaluation": evaluation,
         "robustness": robustness_sweep(model, spec, eval_episodes, eval_seed, amplitudes),
         "actors": actor_evaluations(model, spec, eval_episodes, eval_seed),
+        "validation": validation(model, spec),
         "curve": state["curve"],
         "wall_seconds": state["train_seconds"],
     }
@@ -153,12 +160,40 @@ def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: 
     }
 
 
+def validation(model: Any, spec: RunSpec) -> dict[str, float] | None:
+    """
+    :param model: a trained model
+    :param spec: its run
+    :return: for a CEM-RL model with a learner, the validation returns of its CEM mean and its learner on the training
+        terrain (:func:`sb3_cem.validated_deployment.validation_returns`, what ``ValidatedDeployment`` compares);
+        None for the others
+    """
+    if getattr(model, "learner_actor", None) is None:
+        return None
+    env = validation_env(FLAT, spec.env_kwargs)
+    try:
+        return validation_returns(model, env, VALIDATION_EPISODES, VALIDATION_SEED)
+    finally:
+        env.close()
+
+
+def validated_evaluation(result: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param result: a CEM-RL run's result with a validation
+    :return: the test evaluation of the actor its validation chooses (the learner when it scores more than the mean)
+    """
+    if result["validation"]["learner"] > result["validation"]["mean"]:
+        return result["actors"]["learner"]
+    return result["actors"].get("cem_mean", result["evaluation"])  # no cem_mean: the mean is what it deploys
+
+
 def add_missing_tests(
     specs: list[RunSpec], results: dict[str, list[dict[str, Any]]], out: Path, amplitudes: list[float], threads: int
 ) -> None:
     """
     Sweep the amplitudes for the finished runs whose result has no sweep at these amplitudes (tested before the
-    sweep existed, or with other amplitudes), and test the other actors of those without ``actors``, while their
+    sweep existed, or with other amplitudes), test the other actors of those without ``actors`` and validate those
+    with a learner and no ``validation``, while their
     final model is still there and is the model of that result; update their result.json and ``results`` in place.
     A result at an earlier budget (``--test-at``), or of a run whose final model is gone, stays as it is.
 
@@ -178,7 +213,8 @@ def add_missing_tests(
         run_dir = out / "runs" / spec.name
         final = run_dir / "final_model.zip"
         needs_sweep, needs_actors = sweep_amplitudes(result) != amplitudes, "actors" not in result
-        if not (needs_sweep or needs_actors) or not final.exists():
+        needs_validation = "validation" not in result and "learner" in result.get("actors", {})
+        if not (needs_sweep or needs_actors or needs_validation) or not final.exists():
             continue
         if read_state(run_dir)["num_timesteps"] != result["trained_timesteps"]:
             continue  # the final model has trained on past this result's budget
@@ -187,6 +223,8 @@ def add_missing_tests(
             result["robustness"] = robustness_sweep(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
         if needs_actors:
             result["actors"] = actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"])
+        if needs_actors or needs_validation:
+            result["validation"] = validation(model, spec)
         write_json_atomically(result_path(run_dir, spec.timesteps), result)
 
 
@@ -223,7 +261,8 @@ def actors_summary(results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     :param results: finished runs per algorithm
     :return: per algorithm whose runs tested other actors (``actor_evaluations``), per actor (``"deployed"`` and
         those tested) and terrain, the IQM of the per-run mean rewards with its interval, over the runs that have
-        all of them (``"runs"``)
+        all of them (``"runs"``); and ``"validated"``, the actor that each run's validation chooses
+        (:func:`validated_evaluation`), over the runs validated (its own ``"runs"``)
     """
     summary: dict[str, Any] = {}
     for algo, runs in results.items():
@@ -232,16 +271,30 @@ def actors_summary(results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
             continue
         names = sorted(set.intersection(*(set(r["actors"]) for r in tested)))
         per_actor = {"deployed": [r["evaluation"] for r in tested], **{n: [r["actors"][n] for r in tested] for n in names}}
-        summary[algo] = {"runs": len(tested), "actors": {}}
-        for env_id in (FLAT, ROUGH):
-            means = {name: [e[env_id]["reward"]["mean"] for e in evaluations] for name, evaluations in per_actor.items()}
-            for name, estimate in iqm_with_interval(means).items():
-                summary[algo]["actors"].setdefault(name, {})[env_id] = {
-                    **estimate,
-                    "per_run_mean_rewards": means[name],
-                    "fall_rate": float(np.mean([e[env_id]["metrics"]["fall_rate"] for e in per_actor[name]])),
-                }
+        summary[algo] = {"runs": len(tested), "actors": actor_estimates(per_actor)}
+        validated = [r for r in tested if r.get("validation")]
+        if validated:
+            estimates = actor_estimates({"validated": [validated_evaluation(r) for r in validated]})
+            summary[algo]["actors"]["validated"] = {**estimates["validated"], "runs": len(validated)}
     return summary
+
+
+def actor_estimates(per_actor: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """
+    :param per_actor: per actor, its evaluation (``{env_id: summary}``) in each run
+    :return: per actor and terrain, the IQM of the per-run mean rewards with its interval, those rewards and the mean
+        fall rate
+    """
+    estimates: dict[str, dict[str, Any]] = {}
+    for env_id in (FLAT, ROUGH):
+        means = {name: [e[env_id]["reward"]["mean"] for e in evaluations] for name, evaluations in per_actor.items()}
+        for name, estimate in iqm_with_interval(means).items():
+            estimates.setdefault(name, {})[env_id] = {
+                **estimate,
+                "per_run_mean_rewards": means[name],
+                "fall_rate": float(np.mean([e[env_id]["metrics"]["fall_rate"] for e in per_actor[name]])),
+            }
+    return estimates
 
 
 def pooled_reward_stats(results: list[dict[str, Any]], env_id: str) -> dict[str, float]:
@@ -422,6 +475,9 @@ def actors_table(actors: dict[str, Any], runs: dict[str, int]) -> list[str]:
         "",
         "### CEM-RL's actors alone: the deployed one, the CEM mean and the learner of the same runs, IQM [95% CI]",
         "",
+        f"Chosen by validation: per run, the CEM mean or the learner, whichever scores more over {VALIDATION_EPISODES}"
+        f" deterministic {FLAT} episodes from reset seed {VALIDATION_SEED} (sb3_cem.validated_deployment).",
+        "",
         "| algorithm | actor | runs tested | flat IQM [95% CI] | rough IQM [95% CI] | rough/flat (IQM)"
         " | fall rate flat / rough |",
         "|---|---|---|---|---|---|---|",
@@ -430,8 +486,9 @@ def actors_table(actors: dict[str, Any], runs: dict[str, int]) -> list[str]:
         for name, by_env in s["actors"].items():
             flat, rough = by_env[FLAT], by_env[ROUGH]
             retention = rough["iqm"] / flat["iqm"] if flat["iqm"] > 0 else float("nan")
+            label = "chosen by validation" if name == "validated" else name.replace("_", " ")
             lines.append(
-                f"| {row_name(algo)} | {name.replace('_', ' ')} | {s['runs']} of {runs[algo]}"
+                f"| {row_name(algo)} | {label} | {by_env.get('runs', s['runs'])} of {runs[algo]}"
                 f" | {fmt(flat['iqm'])} [{fmt(flat['ci_low'])}, {fmt(flat['ci_high'])}]"
                 f" | {fmt(rough['iqm'])} [{fmt(rough['ci_low'])}, {fmt(rough['ci_high'])}]"
                 f" | {fmt(retention)} | {fmt(flat['fall_rate'])} / {fmt(rough['fall_rate'])} |"

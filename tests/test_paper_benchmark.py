@@ -114,12 +114,41 @@ def test_the_cem_runs_test_their_cem_mean_and_learner_alone_with_the_deployed_ac
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["actors"]) == {"cem_td3_improved"}
     actors = summary["actors"]["cem_td3_improved"]
-    assert actors["runs"] == 2 and set(actors["actors"]) == {"deployed", "cem_mean", "learner"}
+    assert actors["runs"] == 2 and set(actors["actors"]) == {"deployed", "cem_mean", "learner", "validated"}
     learner_flat = actors["actors"]["learner"]["QuadrupedFlat-v0"]
     assert learner_flat["per_run_mean_rewards"][1] == result["actors"]["learner"]["QuadrupedFlat-v0"]["reward"]["mean"]
     assert learner_flat["ci_low"] <= learner_flat["iqm"] <= learner_flat["ci_high"]
     tables = (out / "tables.md").read_text()
     assert "### CEM-RL's actors alone" in tables and "| CEM-TD3 improved | learner | 2 of 2 |" in tables
+    assert "| CEM-TD3 improved | chosen by validation | 2 of 2 |" in tables
+
+
+def test_the_runs_with_a_learner_record_the_validation_and_the_table_takes_the_actor_it_chooses(smoke_output):
+    import gymnasium as gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import quadruped_env  # noqa: F401 (registers the envs)
+    from sb3_cem import CEMTD3
+
+    out, _ = smoke_output
+    assert json.loads((out / "runs" / "td3" / "seed_0" / "result.json").read_text())["validation"] is None
+    results = [json.loads((out / "runs" / "cem_td3_improved" / f"seed_{s}" / "result.json").read_text()) for s in (0, 1)]
+    model = CEMTD3.load(out / "runs" / "cem_td3_improved" / "seed_1" / "final_model.zip", device="cpu")
+    for name, policy in (("mean", model.mean_policy()), ("learner", model.learner_policy())):
+        env = DummyVecEnv([lambda: Monitor(gym.make("QuadrupedFlat-v0", episode_length=50))])
+        env.seed(1000)  # paper.VALIDATION_SEED, far from the test rollouts' seeds
+        expected, _ = evaluate_policy(policy, env, n_eval_episodes=5, deterministic=True)
+        assert results[1]["validation"][name] == pytest.approx(expected)
+    chosen = [
+        r["actors"]["learner"] if r["validation"]["learner"] > r["validation"]["mean"] else r["actors"]["cem_mean"]
+        for r in results
+    ]
+    validated = json.loads((out / "summary.json").read_text())["actors"]["cem_td3_improved"]["actors"]["validated"]
+    assert validated["runs"] == 2
+    for env_id in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
+        assert validated[env_id]["per_run_mean_rewards"] == [c[env_id]["reward"]["mean"] for c in chosen]
 
 
 def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_its_model_is_there(smoke_output, tmp_path):
@@ -136,14 +165,18 @@ def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_it
         del result["robustness"]
         (run_dir / "result.json").write_text(json.dumps(result))
     result = json.loads((cem_run / "result.json").read_text())
-    del result["actors"]  # as it was before the actors were tested alone
+    del result["actors"], result["validation"]  # as it was before the actors were tested alone and validated
     (cem_run / "result.json").write_text(json.dumps(result))
+    validated_run = out / "runs" / "cem_td3_improved" / "seed_1"
+    validated = json.loads((validated_run / "result.json").read_text())
+    (validated_run / "result.json").write_text(json.dumps({k: v for k, v in validated.items() if k != "validation"}))
     (without_model / "final_model.zip").unlink()
     result = run_paper("--smoke", "--out", str(out))
     assert result.returncode == 0, result.stderr[-3000:]
     assert "10 of 10 runs already done; 0 to run" in result.stdout  # nothing trained again
     assert json.loads((with_model / "result.json").read_text()) == swept  # the same rollouts as the first time
     assert json.loads((cem_run / "result.json").read_text()) == cem_tested
+    assert json.loads((validated_run / "result.json").read_text()) == validated  # validated alone, as the first time
     assert "robustness" not in json.loads((without_model / "result.json").read_text())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["robustness"]["algorithms"]["td3"]["distance"][0]["runs"] == 1
