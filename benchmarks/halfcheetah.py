@@ -23,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from cem_actors import VALIDATION_EPISODES, VALIDATION_SEED, other_actors, validated_actor, validation
 from runs import (
     CONFIG_ROWS,
     RunSpec,
@@ -56,15 +57,19 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, threads: 
 
     :param spec: the run
     :param run_dir: the run's folder
-    :param eval_episodes: deterministic test episodes
+    :param eval_episodes: deterministic test episodes (of the deployed actor, and of CEM-RL's other actors alone:
+        ``actor_returns``; with a learner, ``validation`` holds both actors' validation returns)
     :param threads: torch threads of this process
     :param slot: progress-bar line
     """
     final = train_run(spec, run_dir, torch_threads=threads, bar_position=slot)
     state = read_state(run_dir)
-    returns = [
-        r.reward for r in evaluate_env(load_model(spec.algo, final), ENV_ID, eval_episodes, 0, env_kwargs=spec.env_kwargs)
-    ]
+    model = load_model(spec.algo, final)
+
+    def test_returns(policy: Any) -> list[float]:
+        return [r.reward for r in evaluate_env(policy, ENV_ID, eval_episodes, 0, env_kwargs=spec.env_kwargs)]
+
+    returns = test_returns(model)
     result = {
         "algo": spec.algo,
         "seed": spec.seed,
@@ -73,6 +78,8 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, threads: 
         "hyperparams_overrides": spec.hyperparams,
         "eval_returns": returns,
         "eval_mean": float(np.mean(returns)),
+        "actor_returns": {name: test_returns(policy) for name, policy in other_actors(model).items()},
+        "validation": validation(model, ENV_ID, spec.env_kwargs),
         "curve": state["curve"],
         "wall_seconds": state["train_seconds"],
     }
@@ -123,12 +130,61 @@ def write_summary(results: dict[str, list[dict[str, Any]]], out: Path, command: 
             f" | {i['iqm']:.1f} [{i['ci_low']:.1f}, {i['ci_high']:.1f}] | {per_run}"
             f" | {s['wall_hours_per_run']:.2f} |"
         )
+    lines += actors_table(results, rows)
     (out / f"{tables}.md").write_text("\n".join(lines) + "\n")
     plot_learning_curves(
         {row_name(row): [r["curve"] for r in results[row]] for row in rows},
         f"{ENV_ID} (mean and 95% interval across seeds)",
         tables_file(out, tables, "learning_curves.png"),
     )
+
+
+def validated_return(result: dict[str, Any]) -> float:
+    """
+    :param result: a CEM-RL run's result with a validation
+    :return: the mean test return of the actor its validation chooses (with no ``cem_mean``, the mean is deployed)
+    """
+    choice = validated_actor(result["validation"])
+    return float(np.mean(result["actor_returns"][choice])) if choice in result["actor_returns"] else result["eval_mean"]
+
+
+def actors_table(results: dict[str, list[dict[str, Any]]], rows: list[str]) -> list[str]:
+    """
+    :param results: finished runs per row
+    :param rows: the rows of the tables
+    :return: the Markdown lines of the table of CEM-RL's actors alone, IQM of the per-run mean return of the deployed
+        actor, the CEM mean, the learner and the one each run's validation chooses, over the runs that tested them
+        (none when no run did)
+    """
+    lines = []
+    for row in rows:
+        tested = [r for r in results[row] if r.get("actor_returns")]
+        if not tested:
+            continue
+        per_actor = {"deployed": [r["eval_mean"] for r in tested]}
+        for name in sorted(set.intersection(*(set(r["actor_returns"]) for r in tested))):
+            per_actor[name.replace("_", " ")] = [float(np.mean(r["actor_returns"][name])) for r in tested]
+        validated = [r for r in tested if r.get("validation")]
+        if len(validated) == len(tested):
+            per_actor["chosen by validation"] = [validated_return(r) for r in tested]
+        for name, estimate in iqm_with_interval(per_actor).items():
+            lines.append(
+                f"| {row_name(row)} | {name} | {len(tested)} | {estimate['iqm']:.1f} [{estimate['ci_low']:.1f},"
+                f" {estimate['ci_high']:.1f}] | {', '.join(f'{v:.0f}' for v in per_actor[name])} |"
+            )
+    if not lines:
+        return []
+    header = [
+        "",
+        "### CEM-RL's actors alone: the deployed one, the CEM mean, the learner, and the one chosen by validation",
+        "",
+        f"Chosen by validation: per run, the CEM mean or the learner, whichever scores more over {VALIDATION_EPISODES}"
+        f" deterministic episodes from reset seed {VALIDATION_SEED} (sb3_cem.validated_deployment).",
+        "",
+        "| algorithm | actor | runs | IQM [95% CI] | per run |",
+        "|---|---|---|---|---|",
+    ]
+    return header + lines
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

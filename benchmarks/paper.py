@@ -34,6 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from cem_actors import VALIDATION_EPISODES, VALIDATION_SEED, other_actors, validated_actor, validation
 from runs import (
     CONFIG_ROWS,
     RunSpec,
@@ -55,17 +56,12 @@ from runs import (
 )
 from stats import iqm_with_interval, mean_with_interval, plot_learning_curves, plot_robustness
 
-from sb3_cem import CEMTD3
 from sb3_cem.evaluation import DEFAULT_SWEEP_MAX, difficulty_sweep, evaluate_env, summarize
-from sb3_cem.validated_deployment import validation_env, validation_returns
 from sb3_cem.zoo import PAPER_ALGOS
 
 FLAT, ROUGH = "QuadrupedFlat-v0", "QuadrupedRough-v0"
 #: The difficulty of the robustness curve: QuadrupedRough-v0's terrain amplitude (m; the env's own is 0.05).
 SWEEP_KWARG = "terrain_amplitude"
-#: The validation of a CEM-RL model with a learner (sb3_cem.validated_deployment): deterministic episodes per actor on
-#: the training terrain, and the reset seed of the first, far from the test rollouts' (eval_seed + 0..9).
-VALIDATION_EPISODES, VALIDATION_SEED = 5, 1000
 #: The paper's tables (one run per algorithm, 10 rollouts per terrain): mean, std, median, best reward.
 PAPER_RESULTS: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "ddpg": {FLAT: (4610.40, 9081.59, 310.99, 23211.50), ROUGH: (-1016.32, 1686.21, -613.39, 254.36)},
@@ -112,7 +108,7 @@ def run_and_evaluate(
         "evaluation": evaluation,
         "robustness": robustness_sweep(model, spec, eval_episodes, eval_seed, amplitudes),
         "actors": actor_evaluations(model, spec, eval_episodes, eval_seed),
-        "validation": validation(model, spec),
+        "validation": validation(model, FLAT, spec.env_kwargs),
         "curve": state["curve"],
         "wall_seconds": state["train_seconds"],
     }
@@ -144,37 +140,13 @@ def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: 
     :param eval_seed: reset seed of the first rollout
     :return: ``{"cem_mean": {env_id: summary}, "learner": {...}}`` with the actors it has; ``{}`` for the others
     """
-    if not isinstance(model, CEMTD3):
-        return {}
-    policies = {}
-    if model.deploy != "mean":
-        policies["cem_mean"] = model.mean_policy()
-    if model.learner_actor is not None:
-        policies["learner"] = model.learner_policy()
     return {
         name: {
             env_id: summarize(evaluate_env(policy, env_id, eval_episodes, eval_seed, env_kwargs=spec.env_kwargs))
             for env_id in (FLAT, ROUGH)
         }
-        for name, policy in policies.items()
+        for name, policy in other_actors(model).items()
     }
-
-
-def validation(model: Any, spec: RunSpec) -> dict[str, float] | None:
-    """
-    :param model: a trained model
-    :param spec: its run
-    :return: for a CEM-RL model with a learner, the validation returns of its CEM mean and its learner on the training
-        terrain (:func:`sb3_cem.validated_deployment.validation_returns`, what ``ValidatedDeployment`` compares);
-        None for the others
-    """
-    if getattr(model, "learner_actor", None) is None:
-        return None
-    env = validation_env(FLAT, spec.env_kwargs)
-    try:
-        return validation_returns(model, env, VALIDATION_EPISODES, VALIDATION_SEED)
-    finally:
-        env.close()
 
 
 def validated_evaluation(result: dict[str, Any]) -> dict[str, Any]:
@@ -182,7 +154,7 @@ def validated_evaluation(result: dict[str, Any]) -> dict[str, Any]:
     :param result: a CEM-RL run's result with a validation
     :return: the test evaluation of the actor its validation chooses (the learner when it scores more than the mean)
     """
-    if result["validation"]["learner"] > result["validation"]["mean"]:
+    if validated_actor(result["validation"]) == "learner":
         return result["actors"]["learner"]
     return result["actors"].get("cem_mean", result["evaluation"])  # no cem_mean: the mean is what it deploys
 
@@ -224,7 +196,7 @@ def add_missing_tests(
         if needs_actors:
             result["actors"] = actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"])
         if needs_actors or needs_validation:
-            result["validation"] = validation(model, spec)
+            result["validation"] = validation(model, FLAT, spec.env_kwargs)
         write_json_atomically(result_path(run_dir, spec.timesteps), result)
 
 

@@ -28,6 +28,20 @@ def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
         assert len(run["eval_returns"]) == 2 and run["curve"][-1]["timesteps"] == run["trained_timesteps"]
     tables = (tmp_path / "tables.md").read_text()
     assert "| TD3 | SB3 | 2 |" in tables and "| CEM-TD3 | sequential float32 | 2 |" in tables
+    # CEM-RL's actors alone: the reference preset deploys its mean and has no learner, the improved one has both
+    for algo in ("td3", "cem_td3"):
+        run = json.loads((tmp_path / "runs" / algo / "seed_0" / "result.json").read_text())
+        assert run["actor_returns"] == {} and run["validation"] is None
+    improved = [json.loads((tmp_path / "runs" / "cem_td3_improved" / f"seed_{s}" / "result.json").read_text()) for s in (0, 1)]
+    chosen = []
+    for run in improved:
+        assert set(run["actor_returns"]) == {"cem_mean", "learner"} and len(run["actor_returns"]["learner"]) == 2
+        assert set(run["validation"]) == {"mean", "learner"}
+        name = "learner" if run["validation"]["learner"] > run["validation"]["mean"] else "cem_mean"
+        chosen.append(f"{sum(run['actor_returns'][name]) / 2:.0f}")
+    assert "| CEM-TD3 improved | chosen by validation | 2 | " in tables
+    (line,) = [line for line in tables.splitlines() if line.startswith("| CEM-TD3 improved | chosen by validation |")]
+    assert line.endswith(f"| {', '.join(chosen)} |")
     assert "| CEM-TD3 improved | sequential float32 | 2 |" in tables and "2 episodes per run" in tables
     assert (tmp_path / "learning_curves.png").stat().st_size > 1000
 
@@ -54,7 +68,7 @@ def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the
     }
     assert trained["rl_learner"] and trained["deploy"] == "mean_or_latest_learner"
     assert json.loads((tmp_path / "tables_small.json").read_text())["algorithms"].keys() == {"cem_td3_improved"}
-    assert (tmp_path / "tables_small.md").read_text().count("| CEM-TD3 improved |") == 1
+    assert (tmp_path / "tables_small.md").read_text().count("| CEM-TD3 improved | sequential float32 |") == 1
     assert (tmp_path / "summary.json").exists() and (tmp_path / "tables_small_learning_curves.png").exists()
 
 
