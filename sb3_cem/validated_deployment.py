@@ -114,6 +114,7 @@ class ValidatedDeployment(BaseCallback):
         self.n_eval_episodes = n_eval_episodes
         self.seed = seed
         self.choice: dict[str, Any] | None = None
+        self._validated = False
 
     def _init_callback(self) -> None:
         if getattr(self.model, "learner_actor", None) is None:
@@ -121,10 +122,17 @@ class ValidatedDeployment(BaseCallback):
         if self.model.get_vec_normalize_env() is not None:
             raise ValueError("ValidatedDeployment does not support VecNormalize: its validation env is not normalised")
 
+    def _on_training_start(self) -> None:
+        self._validated = False
+
     def _on_step(self) -> bool:
         return True
 
     def _on_training_end(self) -> None:
+        # rl-zoo3's ExperimentManager.learn calls its first callback's on_training_end once more after learn()
+        if self._validated:
+            return
+        self._validated = True
         self.choice = deploy_by_validation(self.model, self.eval_env, self.n_eval_episodes, self.seed)
         self.logger.record("cem/validation_mean_return", self.choice["mean"])
         self.logger.record("cem/validation_learner_return", self.choice["learner"])

@@ -102,6 +102,21 @@ def test_the_callback_logs_both_returns_and_the_choice(tmp_path):
     assert int(float(last["cem/validation_deployed_learner"])) == int(callback.choice["deployed"] == "learner")
 
 
+def test_each_learn_validates_once_though_rl_zoo_ends_its_first_callback_twice(monkeypatch):
+    import sb3_cem.validated_deployment as module
+
+    calls = []
+    deploy = module.deploy_by_validation
+    monkeypatch.setattr(module, "deploy_by_validation", lambda *args: calls.append(1) or deploy(*args))
+    model = make_model(ALGOS[0], rl_learner=True, n_grad=1, seed=0)
+    callback = ValidatedDeployment(gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS), n_eval_episodes=1)
+    model.learn(TRAINING_STEPS, callback=callback)
+    callback.on_training_end()  # as rl_zoo3.exp_manager.ExperimentManager.learn does in its finally
+    assert len(calls) == 1
+    model.learn(TRAINING_STEPS, callback=callback, reset_num_timesteps=False)
+    assert len(calls) == 2  # a later learn() validates again
+
+
 def test_rl_zoo_hyperparams_make_the_callback_from_an_env_id():
     (callback,) = get_callback_list(
         {"callback": [{"sb3_cem.validated_deployment.ValidatedDeployment": {"eval_env": "Pendulum-v1", "n_eval_episodes": 4}}]}
@@ -129,3 +144,23 @@ def test_a_model_without_a_learner_is_refused_before_training():
     assert model.num_timesteps == 0
     with pytest.raises(ValueError, match="needs a model with a persistent learner"):
         validation_returns(model, pendulum_validation_env(), 1, 0)
+
+
+def test_sb3_cem_train_takes_the_callback_from_a_hyperparams_file_and_validates_once(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    conf = tmp_path / "conf.yml"
+    conf.write_text(
+        "Pendulum-v1:\n  n_timesteps: 400\n  policy: 'MlpPolicy'\n  pop_size: 2\n  n_grad: 0\n  rl_learner: True\n"
+        "  learning_starts: 50\n  batch_size: 16\n  policy_kwargs: 'dict(net_arch=[16])'\n  callback:\n"
+        "    - sb3_cem.validated_deployment.ValidatedDeployment:\n        eval_env: 'Pendulum-v1'\n"
+        "        n_eval_episodes: 2\n        verbose: 1\n"
+    )
+    sb3_cem = str(Path(sys.executable).parent / "sb3-cem")
+    command = [sb3_cem, "train", "--algo", "cem_td3", "--env", "Pendulum-v1", "--conf-file", str(conf), "--num-threads", "1"]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (line,) = [line for line in result.stdout.splitlines() if line.startswith("Validation: ")]  # once, not twice
+    assert line.endswith(" deployed")
