@@ -16,8 +16,9 @@ VALIDATION_EPISODES, VALIDATION_SEED = 5, 1000
 def other_actors(model: Any) -> dict[str, Any]:
     """
     :param model: a trained model
-    :return: for CEM-RL, its CEM mean's policy (when it deploys something else) as ``"cem_mean"`` and its learner's
-        (when it has one) as ``"learner"``; ``{}`` for the others
+    :return: for CEM-RL, its CEM mean's policy (when it deploys something else) as ``"cem_mean"``, and when it has a
+        learner, the learner's as ``"learner"`` and the average of the two's actions as ``"mean_and_learner"``
+        (:mod:`sb3_cem.action_average`); ``{}`` for the others
     """
     if not isinstance(model, CEMTD3):
         return {}
@@ -26,6 +27,7 @@ def other_actors(model: Any) -> dict[str, Any]:
         policies["cem_mean"] = model.mean_policy()
     if model.learner_actor is not None:
         policies["learner"] = model.learner_policy()
+        policies["mean_and_learner"] = model.mean_and_learner_policy()
     return policies
 
 

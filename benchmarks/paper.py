@@ -128,7 +128,9 @@ def robustness_sweep(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: i
     return {"env": ROUGH, "kwarg": SWEEP_KWARG, "points": points}
 
 
-def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: int) -> dict[str, Any]:
+def actor_evaluations(
+    model: Any, spec: RunSpec, eval_episodes: int, eval_seed: int, names: set[str] | None = None
+) -> dict[str, Any]:
     """
     Test a CEM-RL model's other actors alone, with the same rollouts as the deployed one: its CEM mean (when it
     deploys something else) and its persistent learner (when it has one). Both are trained by the same run on the
@@ -138,7 +140,9 @@ def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: 
     :param spec: its run
     :param eval_episodes: rollouts per terrain
     :param eval_seed: reset seed of the first rollout
-    :return: ``{"cem_mean": {env_id: summary}, "learner": {...}}`` with the actors it has; ``{}`` for the others
+    :param names: test only these of its actors (default: all)
+    :return: ``{"cem_mean": {env_id: summary}, "learner": {...}, "mean_and_learner": {...}}`` with the actors it
+        has (:func:`cem_actors.other_actors`); ``{}`` for the others
     """
     return {
         name: {
@@ -146,6 +150,7 @@ def actor_evaluations(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: 
             for env_id in (FLAT, ROUGH)
         }
         for name, policy in other_actors(model).items()
+        if names is None or name in names
     }
 
 
@@ -164,8 +169,8 @@ def add_missing_tests(
 ) -> None:
     """
     Sweep the amplitudes for the finished runs whose result has no sweep at these amplitudes (tested before the
-    sweep existed, or with other amplitudes), test the other actors of those without ``actors`` and validate those
-    with a learner and no ``validation``, while their
+    sweep existed, or with other amplitudes), test the other actors of those without ``actors`` (and the action
+    average of those tested before it existed) and validate those with a learner and no ``validation``, while their
     final model is still there and is the model of that result; update their result.json and ``results`` in place.
     A result at an earlier budget (``--test-at``), or of a run whose final model is gone, stays as it is.
 
@@ -185,8 +190,10 @@ def add_missing_tests(
         run_dir = out / "runs" / spec.name
         final = run_dir / "final_model.zip"
         needs_sweep, needs_actors = sweep_amplitudes(result) != amplitudes, "actors" not in result
-        needs_validation = "validation" not in result and "learner" in result.get("actors", {})
-        if not (needs_sweep or needs_actors or needs_validation) or not final.exists():
+        has_learner = "learner" in result.get("actors", {})
+        needs_validation = "validation" not in result and has_learner
+        needs_average = has_learner and "mean_and_learner" not in result["actors"]
+        if not (needs_sweep or needs_actors or needs_validation or needs_average) or not final.exists():
             continue
         if read_state(run_dir)["num_timesteps"] != result["trained_timesteps"]:
             continue  # the final model has trained on past this result's budget
@@ -195,6 +202,9 @@ def add_missing_tests(
             result["robustness"] = robustness_sweep(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
         if needs_actors:
             result["actors"] = actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"])
+        if needs_average:  # tested before the action average existed
+            names = {"mean_and_learner"}
+            result["actors"] |= actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"], names)
         if needs_actors or needs_validation:
             result["validation"] = validation(model, FLAT, spec.env_kwargs)
         write_json_atomically(result_path(run_dir, spec.timesteps), result)

@@ -30,6 +30,8 @@ that the next generations search around it. A part of ``CEMTD3``.
 import numpy as np
 from stable_baselines3.td3.policies import TD3Policy
 
+from sb3_cem.action_average import ActionAverage
+
 DEPLOY_CHOICES = ("mean", "mean_or_learner", "mean_or_latest_learner", "latest_learner")
 
 
@@ -99,3 +101,13 @@ class DeployedActor:
         :return: the policy, in eval mode
         """
         return self._policy_with_actor(self.cem.mean.astype(np.float32))
+
+    def mean_and_learner_policy(self) -> ActionAverage:
+        """
+        The CEM mean and the persistent learner acting together: the average of their deterministic actions
+        (:mod:`sb3_cem.action_average`), to evaluate whatever is deployed.
+
+        :return: the policy
+        :raises ValueError: for a model without a learner
+        """
+        return ActionAverage([self.mean_policy(), self.learner_policy()])

@@ -35,7 +35,10 @@ def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
     improved = [json.loads((tmp_path / "runs" / "cem_td3_improved" / f"seed_{s}" / "result.json").read_text()) for s in (0, 1)]
     chosen = []
     for run in improved:
-        assert set(run["actor_returns"]) == {"cem_mean", "learner"} and len(run["actor_returns"]["learner"]) == 2
+        assert (
+            set(run["actor_returns"]) == {"cem_mean", "learner", "mean_and_learner"}
+            and len(run["actor_returns"]["learner"]) == 2
+        )
         assert set(run["validation"]) == {"mean", "learner"}
         name = "learner" if run["validation"]["learner"] > run["validation"]["mean"] else "cem_mean"
         chosen.append(f"{sum(run['actor_returns'][name]) / 2:.0f}")

@@ -103,9 +103,11 @@ def test_the_cem_runs_test_their_cem_mean_and_learner_alone_with_the_deployed_ac
         assert json.loads((out / "runs" / algo / "seed_0" / "result.json").read_text())["actors"] == {}
     run_dir = out / "runs" / "cem_td3_improved" / "seed_1"
     result = json.loads((run_dir / "result.json").read_text())
-    assert set(result["actors"]) == {"cem_mean", "learner"}
+    assert set(result["actors"]) == {"cem_mean", "learner", "mean_and_learner"}
     model = CEMTD3.load(run_dir / "final_model.zip", device="cpu")
-    for name, policy in (("cem_mean", model.mean_policy()), ("learner", model.learner_policy())):
+    actors = {"cem_mean": model.mean_policy(), "learner": model.learner_policy()}
+    actors["mean_and_learner"] = model.mean_and_learner_policy()
+    for name, policy in actors.items():
         for env_id in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):
             tested = result["actors"][name][env_id]
             # the deployed actor's protocol: its episode count and reset seeds, on the smoke env
@@ -114,7 +116,13 @@ def test_the_cem_runs_test_their_cem_mean_and_learner_alone_with_the_deployed_ac
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["actors"]) == {"cem_td3_improved"}
     actors = summary["actors"]["cem_td3_improved"]
-    assert actors["runs"] == 2 and set(actors["actors"]) == {"deployed", "cem_mean", "learner", "validated"}
+    assert actors["runs"] == 2 and set(actors["actors"]) == {
+        "deployed",
+        "cem_mean",
+        "learner",
+        "mean_and_learner",
+        "validated",
+    }
     learner_flat = actors["actors"]["learner"]["QuadrupedFlat-v0"]
     assert learner_flat["per_run_mean_rewards"][1] == result["actors"]["learner"]["QuadrupedFlat-v0"]["reward"]["mean"]
     assert learner_flat["ci_low"] <= learner_flat["iqm"] <= learner_flat["ci_high"]
@@ -167,16 +175,19 @@ def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_it
     result = json.loads((cem_run / "result.json").read_text())
     del result["actors"], result["validation"]  # as it was before the actors were tested alone and validated
     (cem_run / "result.json").write_text(json.dumps(result))
-    validated_run = out / "runs" / "cem_td3_improved" / "seed_1"
-    validated = json.loads((validated_run / "result.json").read_text())
-    (validated_run / "result.json").write_text(json.dumps({k: v for k, v in validated.items() if k != "validation"}))
+    # tested before the validation and the action average existed, its other actors tested alone
+    partial_run = out / "runs" / "cem_td3_improved" / "seed_1"
+    partial = json.loads((partial_run / "result.json").read_text())
+    stripped = {k: v for k, v in partial.items() if k != "validation"}
+    stripped["actors"] = {k: v for k, v in partial["actors"].items() if k != "mean_and_learner"}
+    (partial_run / "result.json").write_text(json.dumps(stripped))
     (without_model / "final_model.zip").unlink()
     result = run_paper("--smoke", "--out", str(out))
     assert result.returncode == 0, result.stderr[-3000:]
     assert "10 of 10 runs already done; 0 to run" in result.stdout  # nothing trained again
     assert json.loads((with_model / "result.json").read_text()) == swept  # the same rollouts as the first time
     assert json.loads((cem_run / "result.json").read_text()) == cem_tested
-    assert json.loads((validated_run / "result.json").read_text()) == validated  # validated alone, as the first time
+    assert json.loads((partial_run / "result.json").read_text()) == partial  # the two added, as the first time
     assert "robustness" not in json.loads((without_model / "result.json").read_text())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["robustness"]["algorithms"]["td3"]["distance"][0]["runs"] == 1
