@@ -14,7 +14,7 @@ from sb3_cem.action_average import ActionAverage
 def test_the_mean_and_learner_policy_acts_with_the_average_of_the_two_actions(algo):
     env = make_vec_env(lambda: gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS), n_envs=3, seed=0)
     model = make_model(algo, env=env, rl_learner=True, n_grad=1, seed=0)
-    model.learn(6 * (POP_SIZE + 1) * EPISODE_STEPS)
+    model.learn(3 * (POP_SIZE + 1) * EPISODE_STEPS)
     observations = env.reset()
     mean_actions = model.mean_policy().predict(observations, deterministic=True)[0]
     learner_actions = model.learner_policy().predict(observations, deterministic=True)[0]

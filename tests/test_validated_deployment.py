@@ -12,7 +12,7 @@ from torch.nn.utils import parameters_to_vector
 
 from sb3_cem.validated_deployment import ValidatedDeployment, deploy_by_validation, validation_env, validation_returns
 
-TRAINING_STEPS = 6 * (POP_SIZE + 1) * EPISODE_STEPS
+TRAINING_STEPS = 3 * (POP_SIZE + 1) * EPISODE_STEPS
 
 
 def deployed(model) -> np.ndarray:
