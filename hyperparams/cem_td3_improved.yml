@@ -42,7 +42,9 @@ QuadrupedFlat-v0: &improved
   learner_episodes: 0             # [improved] its exploration is counted in env steps:
   learner_steps: 10000            # [improved] as many as 10 whole-episode fitness evaluations
   fitness_horizon: 200            # [improved] ERL-Re2's H-step fitness
-  deploy: 'mean_or_latest_learner'  # [improved]
+  deploy: 'mean_or_latest_learner'  # [improved]; to choose by validation episodes when training ends
+  # instead (sb3_cem/validated_deployment.py, benchmarks/README.md "Which actor to deploy"), add:
+  # callback: [{sb3_cem.validated_deployment.ValidatedDeployment: {eval_env: 'quadruped_env:QuadrupedFlat-v0'}}]
   policy_kwargs: "dict(net_arch=[400, 300])"  # [improved] SB3's TD3 networks (ReLU), see above
 
 # Any other environment (HalfCheetah-v5 in benchmarks/cem_ablation.py): the same.
