@@ -14,9 +14,9 @@ benchmarks/runs.py), so the work can span several sittings. Writes to --out (def
     robustness.png          distance walked and fall rate against the rough terrain's amplitude (0 to 10 cm),
                             mean across seeds with a 95% stratified-bootstrap band
     runs/<algo>/seed_<n>/result.json   per run: evaluation on both terrains, the amplitude sweep, learning curve,
-                            wall time; for CEM-RL, its CEM mean and its learner tested alone on both terrains,
-                            and with a learner, both actors' validation returns (5 flat episodes from seed 1000:
-                            sb3_cem.validated_deployment's choice)
+                            wall time; for CEM-RL, its CEM mean, its learner and their action average tested
+                            alone on both terrains, and with a learner, both actors' validation returns (5 flat
+                            episodes from seed 1000: sb3_cem.validated_deployment's choice)
 
     python benchmarks/paper.py --seeds 3 --timesteps 100000 --jobs 2
     python benchmarks/paper.py --seeds 5 --timesteps 200000 --tables tables_200k --out benchmarks/results/paper_300k
@@ -133,8 +133,9 @@ def actor_evaluations(
 ) -> dict[str, Any]:
     """
     Test a CEM-RL model's other actors alone, with the same rollouts as the deployed one: its CEM mean (when it
-    deploys something else) and its persistent learner (when it has one). Both are trained by the same run on the
-    same data, so the pair compares the evolutionary and the gradient part of one run on both terrains.
+    deploys something else), its persistent learner and the average of the two's actions (when it has a learner).
+    Both are trained by the same run on the same data, so the pair compares the evolutionary and the gradient part
+    of one run on both terrains.
 
     :param model: a trained model
     :param spec: its run
