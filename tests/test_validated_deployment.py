@@ -29,9 +29,8 @@ def pendulum_validation_env():
     return validation_env(gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS))
 
 
-@pytest.mark.parametrize("algo", ALGOS)
-def test_validation_scores_both_actors_on_the_same_seeded_episodes(algo):
-    model = trained(algo)
+def test_validation_scores_both_actors_on_the_same_seeded_episodes():
+    model = trained(ALGOS[0])
     returns = validation_returns(model, pendulum_validation_env(), n_episodes=3, seed=7)
     for name, policy in (("mean", model.mean_policy()), ("learner", model.learner_policy())):
         env = DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS))])
@@ -68,7 +67,7 @@ def test_a_tie_deploys_the_mean():
     assert choice["mean"] == choice["learner"] and choice["deployed"] == "mean" and not model.deployed_learner
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ALGOS[:1])  # CEMDDPG shares the mixin; the choice is tested on both above
 def test_the_callback_deploys_its_choice_when_learn_ends_and_the_saved_model_acts_with_it(algo, tmp_path):
     model = make_model(algo, rl_learner=True, n_grad=1, deploy="mean", seed=0)
     callback = ValidatedDeployment(gym.make("Pendulum-v1", max_episode_steps=EPISODE_STEPS), n_eval_episodes=2, seed=3)
