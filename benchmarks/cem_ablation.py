@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from runs import (
+    SMOKE_BOOTSTRAP_REPS,
     RunSpec,
     check_run_arguments,
     finished_specs,
@@ -336,13 +337,14 @@ def fmt(value: float | None, digits: int = 0) -> str:
     return f"{value:,.{digits}f}" if value is not None and np.isfinite(value) else "n/a"
 
 
-def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str) -> tuple[str, dict[str, Any]]:
+def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str, reps: int) -> tuple[str, dict[str, Any]]:
     """
     :param results: finished runs per ``<env>/<config>`` key
     :param command: the command line
+    :param reps: bootstrap replications of the intervals
     :return: the Markdown tables and the summary behind them
     """
-    summary: dict[str, Any] = {"command": command, "rows": {}}
+    summary: dict[str, Any] = {"command": command, "bootstrap_reps": reps, "rows": {}}
     lines = [f"Command: `{command}`", ""]
     by_env: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for runs in results.values():
@@ -352,7 +354,7 @@ def tables_markdown(results: dict[str, list[dict[str, Any]]], command: str) -> t
         iqm = {}
         for test in test_envs:
             scores = {config: [r["evaluation"][test]["reward"]["mean"] for r in runs] for config, runs in configs.items()}
-            iqm[test] = iqm_with_interval(scores)
+            iqm[test] = iqm_with_interval(scores, reps)
         header = " | ".join(f"{t} IQM [95% CI]" for t in test_envs)
         metrics = " | ".join(f"{t} distance (m) / fall rate" for t in test_envs) if env_id == FLAT else ""
         lines += [f"### Trained on {env_id}", "", f"| config | algorithm | path | runs | env steps | {header} |"]
@@ -419,7 +421,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.smoke:
         args.seeds, args.timesteps, args.checkpoint_every, args.curve_episodes, args.eval_episodes = 2, 300, 150, 1, 2
-        args.threads = 1
+        args.threads, args.bootstrap_reps = 1, SMOKE_BOOTSTRAP_REPS
     check_run_arguments(parser, args)
     for name, chosen, allowed in (("--envs", args.envs, (FLAT, CHEETAH)), ("--configs", args.configs, tuple(CONFIGS))):
         unknown = sorted(set(chosen) - set(allowed))
@@ -472,7 +474,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for key, runs in results.items():
         for run in runs:
             run["config"] = key.split("/", 1)[1]
-    text, summary = tables_markdown(results, command)
+    text, summary = tables_markdown(results, command, args.bootstrap_reps)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.tables}.md").write_text(text + "\n")
     write_json_atomically(tables_file(args.out, args.tables, ".json"), summary)

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cem_actors import VALIDATION_EPISODES, VALIDATION_SEED, other_actors, validated_actor, validation
 from runs import (
     CONFIG_ROWS,
+    SMOKE_BOOTSTRAP_REPS,
     RunSpec,
     add_row_arguments,
     check_row_arguments,
@@ -42,7 +43,7 @@ from runs import (
     train_run,
     write_json_atomically,
 )
-from stats import iqm_with_interval, plot_learning_curves
+from stats import BOOTSTRAP_REPS, iqm_with_interval, plot_learning_curves
 
 from sb3_cem.evaluation import evaluate_env
 
@@ -86,18 +87,26 @@ def run_and_evaluate(spec: RunSpec, run_dir: Path, eval_episodes: int, threads: 
     write_json_atomically(run_dir / "result.json", result)
 
 
-def write_summary(results: dict[str, list[dict[str, Any]]], out: Path, command: str, tables: str = "tables") -> None:
+def write_summary(
+    results: dict[str, list[dict[str, Any]]],
+    out: Path,
+    command: str,
+    tables: str = "tables",
+    reps: int = BOOTSTRAP_REPS,
+) -> None:
     """
     :param results: finished runs per row
     :param out: the output folder
     :param command: the command line, written next to the numbers
     :param tables: "tables" for tables.md, summary.json and learning_curves.png; another name for <name>.md,
         <name>.json and <name>_learning_curves.png
+    :param reps: bootstrap replications of every interval
     """
     rows = [row for row in ROWS if results.get(row)]
-    iqm = iqm_with_interval({row: [r["eval_mean"] for r in results[row]] for row in rows})
+    iqm = iqm_with_interval({row: [r["eval_mean"] for r in results[row]] for row in rows}, reps)
     summary = {
         "command": command,
+        "bootstrap_reps": reps,
         "algorithms": {
             row: {
                 "runs": len(runs),
@@ -130,7 +139,7 @@ def write_summary(results: dict[str, list[dict[str, Any]]], out: Path, command: 
             f" | {i['iqm']:.1f} [{i['ci_low']:.1f}, {i['ci_high']:.1f}] | {per_run}"
             f" | {s['wall_hours_per_run']:.2f} |"
         )
-    lines += actors_table(results, rows)
+    lines += actors_table(results, rows, reps)
     (out / f"{tables}.md").write_text("\n".join(lines) + "\n")
     plot_learning_curves(
         {row_name(row): [r["curve"] for r in results[row]] for row in rows},
@@ -148,10 +157,11 @@ def validated_return(result: dict[str, Any]) -> float:
     return float(np.mean(result["actor_returns"][choice])) if choice in result["actor_returns"] else result["eval_mean"]
 
 
-def actors_table(results: dict[str, list[dict[str, Any]]], rows: list[str]) -> list[str]:
+def actors_table(results: dict[str, list[dict[str, Any]]], rows: list[str], reps: int) -> list[str]:
     """
     :param results: finished runs per row
     :param rows: the rows of the tables
+    :param reps: bootstrap replications of the intervals
     :return: the Markdown lines of the table of CEM-RL's actors alone, IQM of the per-run mean return of the deployed
         actor, the CEM mean, the learner and the one each run's validation chooses, over the runs that tested them
         (none when no run did)
@@ -167,7 +177,7 @@ def actors_table(results: dict[str, list[dict[str, Any]]], rows: list[str]) -> l
         validated = [r for r in tested if r.get("validation")]
         if len(validated) == len(tested):
             per_actor["chosen by validation"] = [validated_return(r) for r in tested]
-        for name, estimate in iqm_with_interval(per_actor).items():
+        for name, estimate in iqm_with_interval(per_actor, reps).items():
             lines.append(
                 f"| {row_name(row)} | {name} | {len(tested)} | {estimate['iqm']:.1f} [{estimate['ci_low']:.1f},"
                 f" {estimate['ci_high']:.1f}] | {', '.join(f'{v:.0f}' for v in per_actor[name])} |"
@@ -197,7 +207,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.smoke:
         args.seeds, args.timesteps, args.checkpoint_every, args.curve_episodes, args.eval_episodes = 2, 200, 100, 1, 2
-        args.threads = 1
+        args.threads, args.bootstrap_reps = 1, SMOKE_BOOTSTRAP_REPS
     check_run_arguments(parser, args)
     check_row_arguments(parser, args, ROWS)
     return args
@@ -211,7 +221,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.tabulate_only:
         specs = finished_specs(specs, args.out)
     results = run_all(specs, args.out, run_and_evaluate, (args.eval_episodes,), args.jobs, args.threads, ray=args.ray)
-    write_summary(results, args.out, command, args.tables)
+    write_summary(results, args.out, command, args.tables, args.bootstrap_reps)
     print((args.out / f"{args.tables}.md").read_text())
 
 

@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cem_actors import VALIDATION_EPISODES, VALIDATION_SEED, other_actors, validated_actor, validation
 from runs import (
     CONFIG_ROWS,
+    SMOKE_BOOTSTRAP_REPS,
     RunSpec,
     add_row_arguments,
     check_row_arguments,
@@ -54,7 +55,7 @@ from runs import (
     train_run,
     write_json_atomically,
 )
-from stats import iqm_with_interval, mean_with_interval, plot_learning_curves, plot_robustness
+from stats import BOOTSTRAP_REPS, iqm_with_interval, mean_with_interval, plot_learning_curves, plot_robustness
 
 from sb3_cem.evaluation import DEFAULT_SWEEP_MAX, difficulty_sweep, evaluate_env, summarize
 from sb3_cem.zoo import PAPER_ALGOS
@@ -221,10 +222,11 @@ def sweep_amplitudes(result: dict[str, Any]) -> list[float] | None:
     return [point[SWEEP_KWARG] for point in result["robustness"]["points"]]
 
 
-def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: list[float]) -> dict[str, Any]:
+def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: list[float], reps: int) -> dict[str, Any]:
     """
     :param results: finished runs per algorithm
     :param amplitudes: the terrain amplitudes of the robustness curve
+    :param reps: bootstrap replications of the intervals
     :return: ``{"amplitudes", "algorithms"}``; per algorithm (its runs swept at these amplitudes), ``"distance"``
         and ``"fall_rate"``: per amplitude, the mean across runs with its 95% interval
     """
@@ -234,14 +236,15 @@ def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: lis
     for index in range(len(amplitudes)):
         for key, metric in (("distance", "distance_mean"), ("fall_rate", "fall_rate")):
             per_run = {a: [r["robustness"]["points"][index]["metrics"][metric] for r in runs] for a, runs in swept.items()}
-            for algo, estimate in mean_with_interval(per_run).items():
+            for algo, estimate in mean_with_interval(per_run, reps).items():
                 curves[algo][key].append(estimate)
     return {"amplitudes": amplitudes, "algorithms": curves}
 
 
-def actors_summary(results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+def actors_summary(results: dict[str, list[dict[str, Any]]], reps: int) -> dict[str, Any]:
     """
     :param results: finished runs per algorithm
+    :param reps: bootstrap replications of the intervals
     :return: per algorithm whose runs tested other actors (``actor_evaluations``), per actor (``"deployed"`` and
         those tested) and terrain, the IQM of the per-run mean rewards with its interval, over the runs that have
         all of them (``"runs"``); and ``"validated"``, the actor that each run's validation chooses
@@ -254,24 +257,25 @@ def actors_summary(results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
             continue
         names = sorted(set.intersection(*(set(r["actors"]) for r in tested)))
         per_actor = {"deployed": [r["evaluation"] for r in tested], **{n: [r["actors"][n] for r in tested] for n in names}}
-        summary[algo] = {"runs": len(tested), "actors": actor_estimates(per_actor)}
+        summary[algo] = {"runs": len(tested), "actors": actor_estimates(per_actor, reps)}
         validated = [r for r in tested if r.get("validation")]
         if validated:
-            estimates = actor_estimates({"validated": [validated_evaluation(r) for r in validated]})
+            estimates = actor_estimates({"validated": [validated_evaluation(r) for r in validated]}, reps)
             summary[algo]["actors"]["validated"] = {**estimates["validated"], "runs": len(validated)}
     return summary
 
 
-def actor_estimates(per_actor: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+def actor_estimates(per_actor: dict[str, list[dict[str, Any]]], reps: int) -> dict[str, dict[str, Any]]:
     """
     :param per_actor: per actor, its evaluation (``{env_id: summary}``) in each run
+    :param reps: bootstrap replications of the intervals
     :return: per actor and terrain, the IQM of the per-run mean rewards with its interval, those rewards and the mean
         fall rate
     """
     estimates: dict[str, dict[str, Any]] = {}
     for env_id in (FLAT, ROUGH):
         means = {name: [e[env_id]["reward"]["mean"] for e in evaluations] for name, evaluations in per_actor.items()}
-        for name, estimate in iqm_with_interval(means).items():
+        for name, estimate in iqm_with_interval(means, reps).items():
             estimates.setdefault(name, {})[env_id] = {
                 **estimate,
                 "per_run_mean_rewards": means[name],
@@ -316,7 +320,12 @@ def fmt(value: float, digits: int = 2) -> str:
 
 
 def write_summary(
-    results: dict[str, list[dict[str, Any]]], out: Path, command: str, amplitudes: list[float], tables: str = "tables"
+    results: dict[str, list[dict[str, Any]]],
+    out: Path,
+    command: str,
+    amplitudes: list[float],
+    tables: str = "tables",
+    reps: int = BOOTSTRAP_REPS,
 ) -> dict[str, Any]:
     """
     :param results: finished runs per algorithm
@@ -325,19 +334,20 @@ def write_summary(
     :param amplitudes: the terrain amplitudes of the robustness curve
     :param tables: "tables" for tables.md, summary.json, learning_curves.png and robustness.png; another name for
         <name>.md, <name>.json, <name>_learning_curves.png and <name>_robustness.png
+    :param reps: bootstrap replications of every interval
     :return: the summary written to summary.json
     """
     algos = [a for a in ROWS if results.get(a)]
     per_run_means = {
         env_id: {a: [r["evaluation"][env_id]["reward"]["mean"] for r in results[a]] for a in algos} for env_id in (FLAT, ROUGH)
     }
-    iqm = {env_id: iqm_with_interval(per_run_means[env_id]) for env_id in (FLAT, ROUGH)}
+    iqm = {env_id: iqm_with_interval(per_run_means[env_id], reps) for env_id in (FLAT, ROUGH)}
     # the paper's claim is about transfer: each run's rough return as a share of its own flat return, with an interval
     per_run_retention = {
         a: [rough / flat for flat, rough in zip(per_run_means[FLAT][a], per_run_means[ROUGH][a], strict=True)] for a in algos
     }
-    retention = iqm_with_interval(per_run_retention)
-    summary: dict[str, Any] = {"command": command, "algorithms": {}}
+    retention = iqm_with_interval(per_run_retention, reps)
+    summary: dict[str, Any] = {"command": command, "bootstrap_reps": reps, "algorithms": {}}
     for algo in algos:
         runs = results[algo]
         summary["algorithms"][algo] = {
@@ -361,8 +371,8 @@ def write_summary(
                 for env_id in (FLAT, ROUGH)
             },
         }
-    summary["robustness"] = robustness_summary({a: results[a] for a in algos}, amplitudes)
-    summary["actors"] = actors_summary({a: results[a] for a in algos})
+    summary["robustness"] = robustness_summary({a: results[a] for a in algos}, amplitudes, reps)
+    summary["actors"] = actors_summary({a: results[a] for a in algos}, reps)
     write_json_atomically(tables_file(out, tables, ".json"), summary)
     (out / f"{tables}.md").write_text(tables_markdown(summary, results) + "\n")
     plot_learning_curves(
@@ -419,7 +429,8 @@ def tables_markdown(summary: dict[str, Any], results: dict[str, list[dict[str, A
                 lines.append(f"| {row_name(algo)} | paper | 1 x 10 | " + " | ".join(fmt(v) for v in paper) + " |")
         lines.append("")
     lines += [
-        "### Across seeds: IQM of the per-run mean reward, 95% stratified-bootstrap interval (rliable)",
+        "### Across seeds: IQM of the per-run mean reward, 95% stratified-bootstrap interval (rliable,"
+        f" {summary['bootstrap_reps']:,} replications)",
         "",
         "| algorithm | runs | flat IQM [95% CI] | rough IQM [95% CI] | rough/flat (IQM) | per-run rough/flat, IQM [95% CI]"
         " | paper rough/flat |",
@@ -539,7 +550,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.smoke:
         args.seeds, args.timesteps, args.checkpoint_every, args.curve_episodes, args.eval_episodes = 2, 300, 150, 1, 2
         args.threads = 1  # tiny networks: a second thread only adds synchronisation
-        args.sweep_points = 3
+        args.sweep_points, args.bootstrap_reps = 3, SMOKE_BOOTSTRAP_REPS
     check_run_arguments(parser, args)
     if args.sweep_points < 2:
         parser.error(f"--sweep-points={args.sweep_points}: the robustness curve needs at least 2")
@@ -567,7 +578,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     worker_args = (args.eval_episodes, args.eval_seed, amplitudes)
     results = run_all(specs, args.out, run_and_evaluate, worker_args, args.jobs, args.threads, ray=args.ray)
     add_missing_tests(specs, results, args.out, amplitudes, args.threads or 1)
-    summary = write_summary(results, args.out, command, amplitudes, args.tables)
+    summary = write_summary(results, args.out, command, amplitudes, args.tables, args.bootstrap_reps)
     print((args.out / f"{args.tables}.md").read_text())
     return summary
 

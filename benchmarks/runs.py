@@ -38,6 +38,7 @@ import torch as th
 from checkpoint_pieces import has_copy, open_checkpoint_file, split_into_pieces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stats import BOOTSTRAP_REPS
 
 from sb3_cem import CEMTD3, zoo
 from sb3_cem.conf_files import hyperparams_folder
@@ -56,6 +57,11 @@ CONFIG_ROWS: dict[str, tuple[str, str, str]] = {
 SMOKE_CONFIG_ROW_HYPERPARAMS: dict[str, Any] = {"pop_size": 2, "learner_steps": 50, "fitness_horizon": 10}
 #: What a smoke run of CEM-RL's reference preset changes: a population of two, one of them gradient-improved.
 SMOKE_CEM_HYPERPARAMS: dict[str, Any] = {"pop_size": 2, "n_grad": 1}
+#: Bootstrap replications of a smoke run's intervals: its tables test the plumbing, and 2000 replications of rliable's
+#: bootstrap take most of a smoke tabulation's time (they loop in Python).
+SMOKE_BOOTSTRAP_REPS = 200
+#: The fewest --bootstrap-reps: with fewer resamples the 2.5% and 97.5% percentiles are a handful of draws.
+MIN_BOOTSTRAP_REPS = 100
 
 #: The files of a checkpoint: SB3's saved model and its replay buffer.
 CHECKPOINT_FILES = ("model.zip", "replay_buffer.pkl")
@@ -627,6 +633,13 @@ def run_arguments(description: str, default_out: Path) -> argparse.ArgumentParse
     parser.add_argument("--curve-episodes", type=int, default=3, help="episodes per learning-curve point")
     parser.add_argument("--eval-episodes", type=int, default=10, help="final test rollouts (per terrain)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores // jobs)")
+    parser.add_argument(
+        "--bootstrap-reps",
+        type=int,
+        default=BOOTSTRAP_REPS,
+        help=f"stratified-bootstrap replications of every 95%% interval in the tables (rliable; --smoke:"
+        f" {SMOKE_BOOTSTRAP_REPS})",
+    )
     parser.add_argument("--out", type=Path, default=default_out, help="output folder")
     parser.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
     parser.add_argument(
@@ -740,6 +753,8 @@ def check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespac
         parser.error(f"--checkpoint-pieces={args.checkpoint_pieces} must be >= 0 (0: whole files)")
     if args.threads is not None and args.threads < 1:
         parser.error(f"--threads={args.threads} must be >= 1")
+    if args.bootstrap_reps < MIN_BOOTSTRAP_REPS:
+        parser.error(f"--bootstrap-reps={args.bootstrap_reps} must be >= {MIN_BOOTSTRAP_REPS}")
     if args.jobs > (os.cpu_count() or 1):
         parser.error(f"--jobs={args.jobs} exceeds the {os.cpu_count()} cores")
     if args.ray is not None and importlib.util.find_spec("ray") is None:

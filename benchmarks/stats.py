@@ -6,8 +6,14 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+# Bootstrap replications of every interval in the benchmarks' tables (the committed tables are made with it);
+# benchmarks' --bootstrap-reps changes it, --smoke takes fewer (runs.SMOKE_BOOTSTRAP_REPS)
+BOOTSTRAP_REPS = 2000
 
-def iqm_with_interval(scores: dict[str, list[float]], reps: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
+
+def iqm_with_interval(
+    scores: dict[str, list[float]], reps: int = BOOTSTRAP_REPS, seed: int = 0
+) -> dict[str, dict[str, float]]:
     """
     Interquartile mean of per-run scores with a 95% stratified-bootstrap confidence interval (rliable,
     Agarwal et al., NeurIPS 2021).
@@ -20,7 +26,9 @@ def iqm_with_interval(scores: dict[str, list[float]], reps: int = 2000, seed: in
     return _interval_estimates(scores, "iqm", reps, seed)
 
 
-def mean_with_interval(scores: dict[str, list[float]], reps: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
+def mean_with_interval(
+    scores: dict[str, list[float]], reps: int = BOOTSTRAP_REPS, seed: int = 0
+) -> dict[str, dict[str, float]]:
     """
     Mean of per-run scores with a 95% stratified-bootstrap confidence interval (rliable), for quantities such as
     a fall rate, whose interquartile mean over a few runs would drop the runs that differ.

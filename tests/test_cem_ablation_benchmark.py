@@ -5,17 +5,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bootstrap_reps import record_bootstrap_reps
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = ["td3", "reference", "learner_steps_pop5_deploy"]
+SMOKE = ["--smoke", "--envs", "QuadrupedFlat-v0", "--configs", *CONFIGS]
 
 
-def run_smoke(out: Path) -> subprocess.CompletedProcess:
-    command = [sys.executable, "benchmarks/cem_ablation.py", "--smoke", "--envs", "QuadrupedFlat-v0", "--configs", *CONFIGS]
-    return subprocess.run([*command, "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=600)
-
-
-def test_smoke_trains_every_config_tests_on_both_terrains_and_reports_elites(tmp_path):
-    result = run_smoke(tmp_path)
+def test_smoke_trains_every_config_tests_on_both_terrains_and_reports_elites(tmp_path, monkeypatch, capsys):
+    result = subprocess.run(
+        [sys.executable, "benchmarks/cem_ablation.py", *SMOKE, "--out", str(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["rows"]) == {f"QuadrupedFlat-v0/{config}" for config in CONFIGS}
@@ -38,9 +42,18 @@ def test_smoke_trains_every_config_tests_on_both_terrains_and_reports_elites(tmp
     assert "| reference | cem_td3 | batched bfloat16 | 2 |" in tables
     assert "| learner_steps_pop5_deploy | cem_td3 | sequential float32 | 2 |" in tables
     assert (tmp_path / "learning_curves_QuadrupedFlat-v0.png").stat().st_size > 1000
-    # resumable: a second call finds every run done
-    again = run_smoke(tmp_path)
-    assert again.returncode == 0 and "6 of 6 runs already done" in again.stdout
+    # resumable: a second call (in this process) finds every run done and tabulates them again
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import cem_ablation
+    import runs
+
+    asked = record_bootstrap_reps(monkeypatch, cem_ablation)
+    capsys.readouterr()
+    cem_ablation.main([*SMOKE, "--out", str(tmp_path)])
+    assert "6 of 6 runs already done" in capsys.readouterr().out
+    # each config's IQM on each test terrain, with --smoke's replications
+    assert len(asked) == 2 and set(asked) == {runs.SMOKE_BOOTSTRAP_REPS}, asked
+    assert json.loads((tmp_path / "summary.json").read_text())["bootstrap_reps"] == runs.SMOKE_BOOTSTRAP_REPS
 
 
 def test_unknown_config_is_a_usage_error(tmp_path):

@@ -210,15 +210,45 @@ BAD_INPUT = {
 }
 
 
+# Bad input refused before a model is loaded or a study opened: main() in the test's process, as the console script
+# calls it (each interpreter start costs seconds of imports). The other cases run the console script, so that
+# whatever a library prints or warns on the way (SB3 loading a model, optuna opening a storage) is in their stderr.
+IN_PROCESS = {
+    "unknown env",
+    "unknown evaluate algorithm",
+    "missing model",
+    "model that is not a zip",
+    "corrupt model",
+    "evaluate without --algo",
+    "non-integer search option",
+    "negative budget",
+    "zero budget",
+}
+
+
 @pytest.mark.parametrize("case", list(BAD_INPUT))
-def test_bad_input_is_a_one_line_error_with_status_2(case, td3_pendulum_run, broken_models, work_dir):
+def test_bad_input_is_a_one_line_error_with_status_2(case, td3_pendulum_run, broken_models, work_dir, capsys, monkeypatch):
     args, message = BAD_INPUT[case]
     paths = {"run": str(td3_pendulum_run), **{k: str(v) for k, v in broken_models.items()}}
-    result = sb3_cem(*[arg.format(**paths) for arg in args], cwd=work_dir)
-    assert result.returncode == 2, result.stderr
-    assert "Traceback" not in result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("sb3-cem ") and message in lines[0], result.stderr
+    argv = [arg.format(**paths) for arg in args]
+    if case in IN_PROCESS:
+        from sb3_cem.cli import main
+
+        monkeypatch.chdir(work_dir)
+        monkeypatch.setattr(sys, "argv", list(sys.argv))  # train() sets it for rl-zoo
+        capsys.readouterr()
+        try:
+            status = main(argv)
+        except SystemExit as exit_:  # argparse's own errors
+            status = exit_.code
+        stderr = capsys.readouterr().err
+    else:
+        result = sb3_cem(*argv, cwd=work_dir)
+        status, stderr = result.returncode, result.stderr
+    assert status == 2, stderr
+    assert "Traceback" not in stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("sb3-cem ") and message in lines[0], stderr
 
 
 @pytest.mark.parametrize(

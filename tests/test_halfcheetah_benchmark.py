@@ -5,7 +5,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bootstrap_reps import record_bootstrap_reps
+
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import halfcheetah  # noqa: E402
+import runs  # noqa: E402
 
 
 def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
@@ -49,19 +55,18 @@ def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
     assert (tmp_path / "learning_curves.png").stat().st_size > 1000
 
 
-def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the_default_ones(tmp_path):
+def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the_default_ones(tmp_path, monkeypatch):
     import yaml
 
-    command = [sys.executable, "benchmarks/halfcheetah.py", "--smoke", "--algos", "cem_td3_improved", "--out", str(tmp_path)]
-    for tables in ("tables", "tables_small"):
-        result = subprocess.run(
-            [*command, "--tables", tables],
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert result.returncode == 0, result.stderr[-3000:]
+    command = ["--smoke", "--algos", "cem_td3_improved", "--out", str(tmp_path)]
+    result = subprocess.run(
+        [sys.executable, "benchmarks/halfcheetah.py", *command], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    asked = record_bootstrap_reps(monkeypatch, halfcheetah)
+    halfcheetah.main([*command, "--tables", "tables_small"])  # in this process: the runs are done, only the tables
+    # the return's IQM and the actors' alone: each with --smoke's replications
+    assert len(asked) == 2 and set(asked) == {runs.SMOKE_BOOTSTRAP_REPS}, asked
     (config,) = (tmp_path / "runs" / "cem_td3_improved" / "seed_0" / "zoo" / "cem_td3").glob("*/*/config.yml")
     trained = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
     improved = yaml.load((REPO / "hyperparams" / "cem_td3_improved.yml").read_text(), Loader=yaml.UnsafeLoader)
@@ -70,7 +75,8 @@ def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the
         k: v for k, v in improved["default"].items() if k not in smoke
     }
     assert trained["rl_learner"] and trained["deploy"] == "mean_or_latest_learner"
-    assert json.loads((tmp_path / "tables_small.json").read_text())["algorithms"].keys() == {"cem_td3_improved"}
+    named = json.loads((tmp_path / "tables_small.json").read_text())
+    assert named["algorithms"].keys() == {"cem_td3_improved"} and named["bootstrap_reps"] == runs.SMOKE_BOOTSTRAP_REPS
     assert (tmp_path / "tables_small.md").read_text().count("| CEM-TD3 improved | sequential float32 |") == 1
     assert (tmp_path / "summary.json").exists() and (tmp_path / "tables_small_learning_curves.png").exists()
 

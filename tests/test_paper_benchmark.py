@@ -13,12 +13,20 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 import paper  # noqa: E402
 import runs  # noqa: E402
+from bootstrap_reps import record_bootstrap_reps  # noqa: E402
 
 
 def run_paper(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "benchmarks/paper.py", *args], cwd=REPO, capture_output=True, text=True, timeout=600
     )
+
+
+def paper_in_process(capsys, *args: str) -> str:
+    """The command line's main in this process (the smoke fixture runs the script itself): its standard output."""
+    capsys.readouterr()
+    paper.main(list(args))
+    return capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")
@@ -166,7 +174,9 @@ def test_the_runs_with_a_learner_record_the_validation_and_the_table_takes_the_a
         assert validated[env_id]["per_run_mean_rewards"] == [c[env_id]["reward"]["mean"] for c in chosen]
 
 
-def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_its_model_is_there(smoke_output, tmp_path):
+def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_its_model_is_there(
+    smoke_output, tmp_path, capsys
+):
     import shutil
 
     out = tmp_path / "paper"
@@ -189,9 +199,7 @@ def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_it
     stripped["actors"] = {k: v for k, v in partial["actors"].items() if k != "mean_and_learner"}
     (partial_run / "result.json").write_text(json.dumps(stripped))
     (without_model / "final_model.zip").unlink()
-    result = run_paper("--smoke", "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "10 of 10 runs already done; 0 to run" in result.stdout  # nothing trained again
+    assert "10 of 10 runs already done; 0 to run" in paper_in_process(capsys, "--smoke", "--out", str(out))  # no training
     assert json.loads((with_model / "result.json").read_text()) == swept  # the same rollouts as the first time
     assert json.loads((cem_run / "result.json").read_text()) == cem_tested
     assert json.loads((partial_run / "result.json").read_text()) == partial  # the two added, as the first time
@@ -216,12 +224,11 @@ def test_the_improved_row_trains_cem_td3_from_its_own_config_file(smoke_output):
     }
 
 
-def test_a_result_at_an_earlier_budget_is_not_given_the_final_models_sweep(tmp_path):
+def test_a_result_at_an_earlier_budget_is_not_given_the_final_models_sweep(tmp_path, capsys):
     import dataclasses
 
     out = tmp_path / "paper"
-    result = run_paper("--smoke", "--algos", "td3", "--test-at", "150", "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
+    paper_in_process(capsys, "--smoke", "--algos", "td3", "--test-at", "150", "--out", str(out))
     early_path = out / "runs" / "td3" / "seed_0" / "result_150.json"
     early = json.loads(early_path.read_text())
     assert early["trained_timesteps"] == 150 and len(early["robustness"]["points"]) == 3  # swept when it was tested
@@ -238,23 +245,20 @@ def test_a_result_at_an_earlier_budget_is_not_given_the_final_models_sweep(tmp_p
     assert "robustness" in results["td3"][1]  # seed 1's result at 150 kept the sweep it was tested with
 
 
-def test_a_second_invocation_skips_finished_runs(smoke_output):
+def test_a_second_invocation_skips_finished_runs(smoke_output, capsys):
     out, _ = smoke_output
     before = (out / "runs" / "td3" / "seed_1" / "result.json").read_text()
-    result = run_paper("--smoke", "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "10 of 10 runs already done; 0 to run" in result.stdout
+    assert "10 of 10 runs already done; 0 to run" in paper_in_process(capsys, "--smoke", "--out", str(out))
     assert (out / "runs" / "td3" / "seed_1" / "result.json").read_text() == before
 
 
-def test_named_tables_are_written_beside_the_default_ones_and_leave_them_alone(smoke_output, tmp_path):
+def test_named_tables_are_written_beside_the_default_ones_and_leave_them_alone(smoke_output, tmp_path, capsys):
     import shutil
 
     out = tmp_path / "paper"
     shutil.copytree(smoke_output[0], out)
     before = {name: (out / name).read_bytes() for name in ("tables.md", "summary.json", "learning_curves.png")}
-    result = run_paper("--smoke", "--algos", "td3", "--tables", "td3_only", "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
+    paper_in_process(capsys, "--smoke", "--algos", "td3", "--tables", "td3_only", "--out", str(out))
     assert {name: (out / name).read_bytes() for name in before} == before
     named = json.loads((out / "td3_only.json").read_text())
     assert list(named["algorithms"]) == ["td3"] and "--tables td3_only" in named["command"]
@@ -262,7 +266,7 @@ def test_named_tables_are_written_beside_the_default_ones_and_leave_them_alone(s
     assert (out / "td3_only_learning_curves.png").stat().st_size > 0 and (out / "td3_only_robustness.png").exists()
 
 
-def test_tabulate_only_trains_nothing_and_tabulates_the_finished_runs(smoke_output, tmp_path):
+def test_tabulate_only_trains_nothing_and_tabulates_the_finished_runs(smoke_output, tmp_path, capsys):
     # an experiment over several sittings: the tables of what has finished, without starting the rest
     import shutil
 
@@ -271,16 +275,16 @@ def test_tabulate_only_trains_nothing_and_tabulates_the_finished_runs(smoke_outp
     unfinished = out / "runs" / "td3" / "seed_1"
     (unfinished / "result.json").unlink()
     shutil.rmtree(out / "runs" / "ddpg")
-    result = run_paper("--smoke", "--tabulate-only", "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "3 of 10 runs not finished, left out: ddpg/seed_0 ddpg/seed_1 td3/seed_1" in result.stdout
+    printed = paper_in_process(capsys, "--smoke", "--tabulate-only", "--out", str(out))
+    assert "3 of 10 runs not finished, left out: ddpg/seed_0 ddpg/seed_1 td3/seed_1" in printed
     assert not (unfinished / "result.json").exists() and not (out / "runs" / "ddpg").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert "ddpg" not in summary["algorithms"] and summary["algorithms"]["td3"]["seeds"] == [0]
     assert summary["algorithms"]["cem_td3"]["seeds"] == [0, 1]
     assert "| TD3 | 1 |" in (out / "tables.md").read_text()
-    nothing = run_paper("--smoke", "--tabulate-only", "--out", str(tmp_path / "empty"))
-    assert nothing.returncode == 2 and "--tabulate-only: none of the 10 runs has finished" in nothing.stderr
+    with pytest.raises(SystemExit) as exit_:
+        paper.main(["--smoke", "--tabulate-only", "--out", str(tmp_path / "empty")])
+    assert exit_.value.code == 2 and "--tabulate-only: none of the 10 runs has finished" in capsys.readouterr().err
 
 
 def test_bad_arguments_exit_with_status_2(capsys):
@@ -291,6 +295,7 @@ def test_bad_arguments_exit_with_status_2(capsys):
         (["--sweep-points", "1"], "--sweep-points=1: the robustness curve needs at least 2"),
         (["--sweep-max", "0"], "--sweep-max=0.0: the largest amplitude must be > 0 (m)"),
         (["--tables", "results/x"], "--tables='results/x': a file name without a folder"),
+        (["--bootstrap-reps", "50"], "--bootstrap-reps=50 must be >= 100"),
     ]:
         with pytest.raises(SystemExit) as exit_:
             paper.parse_args(argv)
@@ -320,3 +325,17 @@ def test_growing_the_replay_buffer_keeps_every_transition_oldest_first(added):
     assert grown.observations[: len(kept) + 1, 0, 0].tolist() == [*kept, 99]
     runs.grow_replay_buffer(model, 20)  # never shrinks
     assert model.replay_buffer is grown
+
+
+def test_every_interval_takes_the_bootstrap_replications_of_the_command_line(smoke_output, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    assert paper.parse_args([]).bootstrap_reps == 2000 and paper.parse_args(["--bootstrap-reps", "500"]).bootstrap_reps == 500
+    out = tmp_path / "paper"
+    shutil.copytree(smoke_output[0], out)
+    asked = record_bootstrap_reps(monkeypatch, paper)
+    paper_in_process(capsys, "--smoke", "--tabulate-only", "--out", str(out))
+    # the IQMs, the retention, the actors alone and the robustness curve: each with --smoke's replications
+    assert len(asked) >= 7 and set(asked) == {runs.SMOKE_BOOTSTRAP_REPS}, asked
+    assert json.loads((out / "summary.json").read_text())["bootstrap_reps"] == runs.SMOKE_BOOTSTRAP_REPS
+    assert f"(rliable, {runs.SMOKE_BOOTSTRAP_REPS} replications)" in (out / "tables.md").read_text()
