@@ -18,7 +18,8 @@ def other_actors(model: Any) -> dict[str, Any]:
     :param model: a trained model
     :return: for CEM-RL, its CEM mean's policy (when it deploys something else) as ``"cem_mean"``, and when it has a
         learner, the learner's as ``"learner"`` and the average of the two's actions as ``"mean_and_learner"``
-        (:mod:`sb3_cem.action_average`; not when it deploys that); ``{}`` for the others
+        (:mod:`sb3_cem.action_average`; also when it deploys that, so that runs deploying either have the same actors'
+        rows in the tables); ``{}`` for the others
     """
     if not isinstance(model, CEMTD3):
         return {}
@@ -27,8 +28,7 @@ def other_actors(model: Any) -> dict[str, Any]:
         policies["cem_mean"] = model.mean_policy()
     if model.learner_actor is not None:
         policies["learner"] = model.learner_policy()
-        if model.deploy != "mean_and_learner":
-            policies["mean_and_learner"] = model.mean_and_learner_policy()
+        policies["mean_and_learner"] = model.mean_and_learner_policy()
     return policies
 
 

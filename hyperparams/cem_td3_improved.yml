@@ -9,7 +9,11 @@
 #   - SB3's uniform-random warm-up for learning_starts, TD3's policy delay;
 #   - the H-step fitness of ERL-Re2 (Hao et al. 2023; its run script's time_steps 200), bootstrapped with the
 #     shared critic, so that scoring the population costs 10 x 200 env steps, not 10 x 1000;
-#   - the deployed actor: the CEM mean, or the learner as it is at the generation's end when its fitness beat the mean's;
+#   - the deployed actor: the average of the CEM mean's and the learner's actions (ED2, Januszewski et al. 2021). The
+#     training is that of 'mean_or_latest_learner' (the CEM mean, or the learner as it is at the generation's end when
+#     its fitness beat the mean's), which the committed runs deployed; over their 5 quadruped seeds at 300k the
+#     average scored 107,307 rough and 132,104 flat against the deployed actor's 85,572 and 130,134
+#     (benchmarks/README.md, "The CEM mean and the learner together");
 #   - TD3's updates for the learner: rl-zoo's minibatch of 256 and SB3's target schedule (the critic target moved
 #     with each actor update), where the reference has 100 and moves it after every critic update;
 #   - SB3's TD3 networks (ReLU actor and critic, 400-300), not the reference's tanh actor and leaky-ReLU critic: with
@@ -42,11 +46,10 @@ QuadrupedFlat-v0: &improved
   learner_episodes: 0             # [improved] its exploration is counted in env steps:
   learner_steps: 10000            # [improved] as many as 10 whole-episode fitness evaluations
   fitness_horizon: 200            # [improved] ERL-Re2's H-step fitness
-  deploy: 'mean_or_latest_learner'  # [improved]; to choose by validation episodes when training ends
-  # instead (sb3_cem/validated_deployment.py, benchmarks/README.md "Which actor to deploy"), add:
+  deploy: 'mean_and_learner'     # [improved]; to deploy one actor, the one chosen by validation episodes when
+  # training ends (sb3_cem/validated_deployment.py, benchmarks/README.md "Which actor to deploy"), set
+  # deploy: 'mean_or_latest_learner' and add
   # callback: [{sb3_cem.validated_deployment.ValidatedDeployment: {eval_env: 'quadruped_env:QuadrupedFlat-v0'}}]
-  # or, to act with the average of the CEM mean's and the learner's actions (the same training; benchmarks/README.md
-  # "The CEM mean and the learner together"): deploy: 'mean_and_learner'
   policy_kwargs: "dict(net_arch=[400, 300])"  # [improved] SB3's TD3 networks (ReLU), see above
 
 # Any other environment (HalfCheetah-v5 in benchmarks/cem_ablation.py): the same.

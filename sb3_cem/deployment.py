@@ -18,16 +18,16 @@ says. The choice above compares one short, noisy fitness of each (one episode, o
 bootstrap): in 12 tests of the improved preset and its noise variant at 100k and 200k steps it deployed the CEM
 mean 5 times, each time scoring 6-44% less than the learner would have, and the learner 7 times, once where the
 mean scored 6% more, all on the training terrain (benchmarks/README.md, "Which actor to deploy"). On unseen
-rough ground the mean did better in 3 of the 5 runs tested, so the improved preset keeps the choice. The mean is
+rough ground the mean did better in 3 of the 5 runs tested, so it is an option. The mean is
 still run in every gradient generation, so that the logs still compare the two and the training is exactly that of
 ``"mean_or_latest_learner"``: only the deployed actor differs.
 
 ``deploy="mean_and_learner"`` deploys both: ``predict()`` acts with the average of the CEM mean's and the learner's
 deterministic actions (:mod:`sb3_cem.action_average`), the learner as it is when ``predict()`` is called, as TD3
-deploys its latest actor. On the unseen rough ground that average scored more than either actor alone in 3 of the 4
-runs of the improved preset at 300k steps (benchmarks/README.md, "The CEM mean and the learner together"). Its
-training is that of ``"mean_or_latest_learner"`` (the mean is run in every gradient generation, for the logs);
-``self.actor``, and so ``policy.save()``, stays the CEM mean.
+deploys its latest actor. On the unseen rough ground that average scored more than either actor alone in 4 of the 5
+runs of the improved preset at 300k steps, and it is that preset's deployment (benchmarks/README.md, "The CEM mean
+and the learner together"). Its training is that of ``"mean_or_latest_learner"`` (the mean is run in every
+gradient generation, for the logs); ``self.actor``, and so ``policy.save()``, stays the CEM mean.
 
 ``learner_migration=True`` goes one step further, ERL's migration (the RL actor copied into the population) made
 for a distribution: when the learner beats the mean, the CEM mean moves onto the learner (its variance kept), so

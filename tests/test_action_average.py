@@ -45,8 +45,10 @@ def test_fewer_than_two_policies_or_other_spaces_are_refused():
         ActionAverage([model.policy, other.policy])
 
 
-def test_the_benchmarks_test_the_average_beside_the_deployed_actor_unless_it_is_the_deployed_one():
-    assert set(other_actors(make_model(CEMTD3, rl_learner=True, deploy="mean_or_latest_learner"))) == {
-        "cem_mean", "learner", "mean_and_learner"
-    }  # fmt: skip
-    assert set(other_actors(make_model(CEMTD3, rl_learner=True, deploy="mean_and_learner"))) == {"cem_mean", "learner"}
+def test_the_benchmarks_test_the_mean_the_learner_and_their_average_whichever_of_them_is_deployed():
+    # the improved preset deploys the average; the runs of "mean_or_latest_learner" before it have the same rows
+    for deploy in ("mean_or_latest_learner", "mean_and_learner"):
+        assert set(other_actors(make_model(CEMTD3, rl_learner=True, deploy=deploy))) == {
+            "cem_mean", "learner", "mean_and_learner"
+        }, deploy  # fmt: skip
+    assert set(other_actors(make_model(CEMTD3, deploy="mean"))) == set()

@@ -76,8 +76,11 @@ def test_the_improved_preset_is_the_configuration_measured_as_learner_steps_h200
     reference = yaml.load((REPO / "hyperparams" / "cem_td3.yml").read_text(), Loader=yaml.UnsafeLoader)
     improved = yaml.load((REPO / "hyperparams" / "cem_td3_improved.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert algo == "cem_td3" and set(improved) == {"QuadrupedFlat-v0", "default"}
+    # the preset deploys the action average; the configuration measured deployed "mean_or_latest_learner", whose
+    # training is the same (tests/test_deployment.py), and tested the average as one of its actors
+    assert overrides["deploy"] == "mean_or_latest_learner"
     for entry in ("QuadrupedFlat-v0", "default"):  # cem_ablation's HalfCheetah-v5 runs read the default entry
-        assert improved[entry] == {**reference[entry], **overrides}, entry
+        assert improved[entry] == {**reference[entry], **overrides, "deploy": "mean_and_learner"}, entry
 
 
 def test_every_configuration_overrides_only_arguments_its_algorithm_takes():

@@ -74,7 +74,7 @@ def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the
     assert {k: v for k, v in trained.items() if k not in smoke} == {
         k: v for k, v in improved["default"].items() if k not in smoke
     }
-    assert trained["rl_learner"] and trained["deploy"] == "mean_or_latest_learner"
+    assert trained["rl_learner"] and trained["deploy"] == "mean_and_learner"
     named = json.loads((tmp_path / "tables_small.json").read_text())
     assert named["algorithms"].keys() == {"cem_td3_improved"} and named["bootstrap_reps"] == runs.SMOKE_BOOTSTRAP_REPS
     assert (tmp_path / "tables_small.md").read_text().count("| CEM-TD3 improved | sequential float32 |") == 1

@@ -128,6 +128,10 @@ def test_the_cem_runs_test_their_cem_mean_and_learner_alone_with_the_deployed_ac
             # the deployed actor's protocol: its episode count and reset seeds, on the smoke env
             replayed = evaluate_env(policy, env_id, 2, result["eval_seed"], env_kwargs={"episode_length": 50})
             assert [e["reward"] for e in tested["episode_records"]] == pytest.approx([r.reward for r in replayed])
+    for env_id in ("QuadrupedFlat-v0", "QuadrupedRough-v0"):  # the preset deploys the average: the same rollouts
+        average = result["actors"]["mean_and_learner"][env_id]["episode_records"]
+        deployed = result["evaluation"][env_id]["episode_records"]
+        assert [e["reward"] for e in deployed] == pytest.approx([e["reward"] for e in average])
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["actors"]) == {"cem_td3_improved"}
     actors = summary["actors"]["cem_td3_improved"]
