@@ -63,6 +63,9 @@ from sb3_cem.zoo import PAPER_ALGOS
 FLAT, ROUGH = "QuadrupedFlat-v0", "QuadrupedRough-v0"
 #: The difficulty of the robustness curve: QuadrupedRough-v0's terrain amplitude (m; the env's own is 0.05).
 SWEEP_KWARG = "terrain_amplitude"
+#: CEM-RL's actor swept too, beside the deployed one: the action average of the CEM mean and the learner, which the
+#: improved preset deploys (cem_actors.other_actors)
+SWEPT_ACTOR = "mean_and_learner"
 #: The paper's tables (one run per algorithm, 10 rollouts per terrain): mean, std, median, best reward.
 PAPER_RESULTS: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "ddpg": {FLAT: (4610.40, 9081.59, 310.99, 23211.50), ROUGH: (-1016.32, 1686.21, -613.39, 254.36)},
@@ -108,6 +111,7 @@ def run_and_evaluate(
         "eval_seed": eval_seed,
         "evaluation": evaluation,
         "robustness": robustness_sweep(model, spec, eval_episodes, eval_seed, amplitudes),
+        "actors_robustness": actor_sweeps(model, spec, eval_episodes, eval_seed, amplitudes),
         "actors": actor_evaluations(model, spec, eval_episodes, eval_seed),
         "validation": validation(model, FLAT, spec.env_kwargs),
         "curve": state["curve"],
@@ -127,6 +131,24 @@ def robustness_sweep(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: i
     """
     points = difficulty_sweep(model, ROUGH, SWEEP_KWARG, amplitudes, eval_episodes, eval_seed, env_kwargs=spec.env_kwargs)
     return {"env": ROUGH, "kwarg": SWEEP_KWARG, "points": points}
+
+
+def actor_sweeps(model: Any, spec: RunSpec, eval_episodes: int, eval_seed: int, amplitudes: list[float]) -> dict:
+    """
+    The robustness curve of a CEM-RL model's action average of its CEM mean and learner, beside the deployed actor's
+    (the improved preset deploys it; the runs of ``"mean_or_latest_learner"`` before it did not).
+
+    :param model: a trained model
+    :param spec: its run
+    :param eval_episodes: rollouts per amplitude
+    :param eval_seed: reset seed of the first rollout at each amplitude
+    :param amplitudes: the terrain amplitudes (m)
+    :return: ``{SWEPT_ACTOR: sweep}`` (:func:`robustness_sweep`) for a model with a learner, ``{}`` for the others
+    """
+    actors = other_actors(model)
+    if SWEPT_ACTOR not in actors:
+        return {}
+    return {SWEPT_ACTOR: robustness_sweep(actors[SWEPT_ACTOR], spec, eval_episodes, eval_seed, amplitudes)}
 
 
 def actor_evaluations(
@@ -171,7 +193,8 @@ def add_missing_tests(
 ) -> None:
     """
     Sweep the amplitudes for the finished runs whose result has no sweep at these amplitudes (tested before the
-    sweep existed, or with other amplitudes), test the other actors of those without ``actors`` (and the action
+    sweep existed, or with other amplitudes), and for those with a learner the action average's too, test the other
+    actors of those without ``actors`` (and the action
     average of those tested before it existed) and validate those with a learner and no ``validation``, while their
     final model is still there and is the model of that result; update their result.json and ``results`` in place.
     A result at an earlier budget (``--test-at``), or of a run whose final model is gone, stays as it is.
@@ -195,7 +218,9 @@ def add_missing_tests(
         has_learner = "learner" in result.get("actors", {})
         needs_validation = "validation" not in result and has_learner
         needs_average = has_learner and "mean_and_learner" not in result["actors"]
-        if not (needs_sweep or needs_actors or needs_validation or needs_average) or not final.exists():
+        needs_actor_sweep = has_learner and swept(result.get("actors_robustness", {}).get(SWEPT_ACTOR)) != amplitudes
+        needs = (needs_sweep, needs_actors, needs_validation, needs_average, needs_actor_sweep)
+        if not any(needs) or not final.exists():
             continue
         if read_state(run_dir)["num_timesteps"] != result["trained_timesteps"]:
             continue  # the final model has trained on past this result's budget
@@ -209,6 +234,9 @@ def add_missing_tests(
             result["actors"] |= actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"], names)
         if needs_actors or needs_validation:
             result["validation"] = validation(model, FLAT, spec.env_kwargs)
+        if needs_actor_sweep or (needs_actors and "learner" in result["actors"]):
+            sweeps = actor_sweeps(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
+            result["actors_robustness"] = sweeps
         write_json_atomically(result_path(run_dir, spec.timesteps), result)
 
 
@@ -217,9 +245,15 @@ def sweep_amplitudes(result: dict[str, Any]) -> list[float] | None:
     :param result: a run's result
     :return: the amplitudes its robustness sweep tested, or None when it has none
     """
-    if "robustness" not in result:
-        return None
-    return [point[SWEEP_KWARG] for point in result["robustness"]["points"]]
+    return swept(result.get("robustness"))
+
+
+def swept(sweep: dict[str, Any] | None) -> list[float] | None:
+    """
+    :param sweep: a robustness sweep (:func:`robustness_sweep`), or None
+    :return: the amplitudes it tested, or None
+    """
+    return None if sweep is None else [point[SWEEP_KWARG] for point in sweep["points"]]
 
 
 def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: list[float], reps: int) -> dict[str, Any]:
@@ -228,17 +262,33 @@ def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: lis
     :param amplitudes: the terrain amplitudes of the robustness curve
     :param reps: bootstrap replications of the intervals
     :return: ``{"amplitudes", "algorithms"}``; per algorithm (its runs swept at these amplitudes), ``"distance"``
-        and ``"fall_rate"``: per amplitude, the mean across runs with its 95% interval
+        and ``"fall_rate"``: per amplitude, the mean across runs with its 95% interval; and per algorithm whose runs
+        swept the action average of their CEM mean and learner too, the same as ``"<algo>/mean_and_learner"``
     """
-    swept = {algo: [r for r in runs if sweep_amplitudes(r) == amplitudes] for algo, runs in results.items()}
-    swept = {algo: runs for algo, runs in swept.items() if runs}
-    curves: dict[str, dict[str, list[dict[str, float]]]] = {algo: {"distance": [], "fall_rate": []} for algo in swept}
+    sweeps = {algo: [r["robustness"] for r in runs if sweep_amplitudes(r) == amplitudes] for algo, runs in results.items()}
+    for algo, runs in results.items():
+        sweeps[f"{algo}/{SWEPT_ACTOR}"] = [
+            r["actors_robustness"][SWEPT_ACTOR]
+            for r in runs
+            if swept(r.get("actors_robustness", {}).get(SWEPT_ACTOR)) == amplitudes
+        ]
+    sweeps = {key: runs for key, runs in sweeps.items() if runs}
+    curves: dict[str, dict[str, list[dict[str, float]]]] = {key: {"distance": [], "fall_rate": []} for key in sweeps}
     for index in range(len(amplitudes)):
         for key, metric in (("distance", "distance_mean"), ("fall_rate", "fall_rate")):
-            per_run = {a: [r["robustness"]["points"][index]["metrics"][metric] for r in runs] for a, runs in swept.items()}
-            for algo, estimate in mean_with_interval(per_run, reps).items():
-                curves[algo][key].append(estimate)
+            per_run = {k: [sweep["points"][index]["metrics"][metric] for sweep in runs] for k, runs in sweeps.items()}
+            for curve_key, estimate in mean_with_interval(per_run, reps).items():
+                curves[curve_key][key].append(estimate)
     return {"amplitudes": amplitudes, "algorithms": curves}
+
+
+def curve_name(key: str) -> str:
+    """
+    :param key: a key of :func:`robustness_summary`'s curves: a row, or ``"<row>/mean_and_learner"``
+    :return: its name in the tables and the figure
+    """
+    row, _, actor = key.partition("/")
+    return f"{row_name(row)}, {actor.replace('_', ' ')}" if actor else row_name(row)
 
 
 def actors_summary(results: dict[str, list[dict[str, Any]]], reps: int) -> dict[str, Any]:
@@ -384,7 +434,7 @@ def write_summary(
     if curves:
         plot_robustness(
             amplitudes,
-            {row_name(a): curve for a, curve in curves.items()},
+            {curve_name(key): curve for key, curve in curves.items()},
             f"{ROUGH} {SWEEP_KWARG} (m)",
             "Trained on flat ground, tested on rough terrain: 95% stratified-bootstrap intervals across seeds",
             tables_file(out, tables, "robustness.png"),
@@ -525,12 +575,14 @@ def robustness_table(robustness: dict[str, Any], runs: dict[str, int]) -> list[s
     for algo, count in runs.items():
         if algo not in curves:
             lines.append(f"| {row_name(algo)} | 0 of {count} | " + " | ".join("n/a" for _ in amplitudes) + " |")
-            continue
-        curve = curves[algo]
-        cells = [
-            f"{with_interval(d)} / {with_interval(f)}" for d, f in zip(curve["distance"], curve["fall_rate"], strict=True)
-        ]
-        lines.append(f"| {row_name(algo)} | {curve['distance'][0]['runs']} of {count} | " + " | ".join(cells) + " |")
+        for key in (algo, f"{algo}/{SWEPT_ACTOR}"):
+            if key not in curves:
+                continue
+            curve = curves[key]
+            cells = [
+                f"{with_interval(d)} / {with_interval(f)}" for d, f in zip(curve["distance"], curve["fall_rate"], strict=True)
+            ]
+            lines.append(f"| {curve_name(key)} | {curve['distance'][0]['runs']} of {count} | " + " | ".join(cells) + " |")
     return lines
 
 

@@ -103,8 +103,23 @@ def test_smoke_sweeps_every_final_model_over_the_terrain_amplitude(smoke_output)
                     <= estimate["ci_high"]
                     <= max(per_run) + 1e-12
                 )
+    # the action average of the CEM mean and the learner (what the improved preset deploys) is swept too
+    for algo in ("ddpg", "td3", "cem_ddpg", "cem_td3"):
+        assert json.loads((out / "runs" / algo / "seed_0" / "result.json").read_text())["actors_robustness"] == {}
+    averages = []
+    for seed in (0, 1):
+        result = json.loads((out / "runs" / "cem_td3_improved" / f"seed_{seed}" / "result.json").read_text())
+        points = result["actors_robustness"]["mean_and_learner"]["points"]
+        assert [p["terrain_amplitude"] for p in points] == [0.0, 0.05, 0.1]
+        assert points[1]["reward"] == result["actors"]["mean_and_learner"]["QuadrupedRough-v0"]["reward"]
+        averages.append(points)
+    curve = summary["robustness"]["algorithms"]["cem_td3_improved/mean_and_learner"]
+    assert [e["mean"] for e in curve["fall_rate"]] == pytest.approx(
+        [np.mean([points[i]["metrics"]["fall_rate"] for points in averages]) for i in range(3)]
+    )
     tables = (out / "tables.md").read_text()
     assert "### Robustness: QuadrupedRough-v0 over terrain_amplitude" in tables and "| TD3 | 2 of 2 |" in tables
+    assert "| CEM-TD3 improved, mean and learner | 2 of 2 |" in tables
     assert (out / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -194,12 +209,13 @@ def test_a_result_tested_before_the_sweep_and_the_actor_tests_gets_them_while_it
         del result["robustness"]
         (run_dir / "result.json").write_text(json.dumps(result))
     result = json.loads((cem_run / "result.json").read_text())
-    del result["actors"], result["validation"]  # as it was before the actors were tested alone and validated
+    # as it was before the actors were tested alone, validated and the average swept
+    del result["actors"], result["validation"], result["actors_robustness"]
     (cem_run / "result.json").write_text(json.dumps(result))
     # tested before the validation and the action average existed, its other actors tested alone
     partial_run = out / "runs" / "cem_td3_improved" / "seed_1"
     partial = json.loads((partial_run / "result.json").read_text())
-    stripped = {k: v for k, v in partial.items() if k != "validation"}
+    stripped = {k: v for k, v in partial.items() if k not in ("validation", "actors_robustness")}
     stripped["actors"] = {k: v for k, v in partial["actors"].items() if k != "mean_and_learner"}
     (partial_run / "result.json").write_text(json.dumps(stripped))
     (without_model / "final_model.zip").unlink()
