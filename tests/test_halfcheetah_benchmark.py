@@ -1,10 +1,12 @@
 """benchmarks/halfcheetah.py --smoke: CEMTD3 against TD3 at an equal budget, across seeds, with its report."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from bootstrap_reps import record_bootstrap_reps
 
 REPO = Path(__file__).resolve().parents[1]
@@ -14,15 +16,22 @@ import halfcheetah  # noqa: E402
 import runs  # noqa: E402
 
 
-def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
+@pytest.fixture(scope="module")
+def smoke_output(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("halfcheetah")
     result = subprocess.run(
-        [sys.executable, "benchmarks/halfcheetah.py", "--smoke", "--out", str(tmp_path)],
+        [sys.executable, "benchmarks/halfcheetah.py", "--smoke", "--out", str(out)],
         cwd=REPO,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert result.returncode == 0, result.stderr[-3000:]
+    return out
+
+
+def test_smoke_trains_both_at_an_equal_budget_and_reports(smoke_output):
+    tmp_path = smoke_output
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["algorithms"]) == {"td3", "cem_td3", "cem_td3_improved"}
     for algo, s in summary["algorithms"].items():
@@ -55,16 +64,16 @@ def test_smoke_trains_both_at_an_equal_budget_and_reports(tmp_path):
     assert (tmp_path / "learning_curves.png").stat().st_size > 1000
 
 
-def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the_default_ones(tmp_path, monkeypatch):
+def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the_default_ones(
+    smoke_output, tmp_path, monkeypatch
+):
     import yaml
 
-    command = ["--smoke", "--algos", "cem_td3_improved", "--out", str(tmp_path)]
-    result = subprocess.run(
-        [sys.executable, "benchmarks/halfcheetah.py", *command], cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+    shutil.copytree(smoke_output, tmp_path, dirs_exist_ok=True)
+    before = {name: (tmp_path / name).read_bytes() for name in ("tables.md", "summary.json", "learning_curves.png")}
     asked = record_bootstrap_reps(monkeypatch, halfcheetah)
-    halfcheetah.main([*command, "--tables", "tables_small"])  # in this process: the runs are done, only the tables
+    # in this process: the runs are done, only the tables
+    halfcheetah.main(["--smoke", "--algos", "cem_td3_improved", "--out", str(tmp_path), "--tables", "tables_small"])
     # the return's IQM and the actors' alone: each with --smoke's replications
     assert len(asked) == 2 and set(asked) == {runs.SMOKE_BOOTSTRAP_REPS}, asked
     (config,) = (tmp_path / "runs" / "cem_td3_improved" / "seed_0" / "zoo" / "cem_td3").glob("*/*/config.yml")
@@ -78,15 +87,11 @@ def test_the_improved_row_trains_from_its_config_file_and_named_tables_leave_the
     named = json.loads((tmp_path / "tables_small.json").read_text())
     assert named["algorithms"].keys() == {"cem_td3_improved"} and named["bootstrap_reps"] == runs.SMOKE_BOOTSTRAP_REPS
     assert (tmp_path / "tables_small.md").read_text().count("| CEM-TD3 improved | sequential float32 |") == 1
-    assert (tmp_path / "summary.json").exists() and (tmp_path / "tables_small_learning_curves.png").exists()
+    assert (tmp_path / "tables_small_learning_curves.png").exists()
+    assert {name: (tmp_path / name).read_bytes() for name in before} == before  # the default tables left alone
 
 
-def test_an_unknown_row_exits_with_status_2():
-    result = subprocess.run(
-        [sys.executable, "benchmarks/halfcheetah.py", "--algos", "td3", "sac"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert result.returncode == 2 and "--algos: unknown ['sac']" in result.stderr
+def test_an_unknown_row_exits_with_status_2(capsys):
+    with pytest.raises(SystemExit) as exit_:  # in this process: the parser's error is the command line's
+        halfcheetah.parse_args(["--algos", "td3", "sac"])
+    assert exit_.value.code == 2 and "--algos: unknown ['sac']" in capsys.readouterr().err
