@@ -193,10 +193,10 @@ def add_missing_tests(
 ) -> None:
     """
     Sweep the amplitudes for the finished runs whose result has no sweep at these amplitudes (tested before the
-    sweep existed, or with other amplitudes), and for those with a learner the action average's too, test the other
-    actors of those without ``actors`` (and the action
-    average of those tested before it existed) and validate those with a learner and no ``validation``, while their
-    final model is still there and is the model of that result; update their result.json and ``results`` in place.
+    sweep existed, or with other amplitudes), test the other actors of those without ``actors`` (and the action
+    average of those tested before it existed), validate those with a learner and no ``validation`` and sweep their
+    action average too, while their final model is still there and is the model of that result; update their
+    result.json and ``results`` in place.
     A result at an earlier budget (``--test-at``), or of a run whose final model is gone, stays as it is.
 
     :param specs: the runs, in ``run_all``'s order
@@ -218,7 +218,7 @@ def add_missing_tests(
         has_learner = "learner" in result.get("actors", {})
         needs_validation = "validation" not in result and has_learner
         needs_average = has_learner and "mean_and_learner" not in result["actors"]
-        needs_actor_sweep = has_learner and swept(result.get("actors_robustness", {}).get(SWEPT_ACTOR)) != amplitudes
+        needs_actor_sweep = has_learner and average_sweep_amplitudes(result) != amplitudes
         needs = (needs_sweep, needs_actors, needs_validation, needs_average, needs_actor_sweep)
         if not any(needs) or not final.exists():
             continue
@@ -234,9 +234,8 @@ def add_missing_tests(
             result["actors"] |= actor_evaluations(model, spec, result["eval_episodes"], result["eval_seed"], names)
         if needs_actors or needs_validation:
             result["validation"] = validation(model, FLAT, spec.env_kwargs)
-        if needs_actor_sweep or (needs_actors and "learner" in result["actors"]):
-            sweeps = actor_sweeps(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
-            result["actors_robustness"] = sweeps
+        if "learner" in result["actors"] and average_sweep_amplitudes(result) != amplitudes:
+            result["actors_robustness"] = actor_sweeps(model, spec, result["eval_episodes"], result["eval_seed"], amplitudes)
         write_json_atomically(result_path(run_dir, spec.timesteps), result)
 
 
@@ -246,6 +245,14 @@ def sweep_amplitudes(result: dict[str, Any]) -> list[float] | None:
     :return: the amplitudes its robustness sweep tested, or None when it has none
     """
     return swept(result.get("robustness"))
+
+
+def average_sweep_amplitudes(result: dict[str, Any]) -> list[float] | None:
+    """
+    :param result: a run's result
+    :return: the amplitudes the sweep of its action average tested (:func:`actor_sweeps`), or None when it has none
+    """
+    return swept(result.get("actors_robustness", {}).get(SWEPT_ACTOR))
 
 
 def swept(sweep: dict[str, Any] | None) -> list[float] | None:
@@ -268,9 +275,7 @@ def robustness_summary(results: dict[str, list[dict[str, Any]]], amplitudes: lis
     sweeps = {algo: [r["robustness"] for r in runs if sweep_amplitudes(r) == amplitudes] for algo, runs in results.items()}
     for algo, runs in results.items():
         sweeps[f"{algo}/{SWEPT_ACTOR}"] = [
-            r["actors_robustness"][SWEPT_ACTOR]
-            for r in runs
-            if swept(r.get("actors_robustness", {}).get(SWEPT_ACTOR)) == amplitudes
+            r["actors_robustness"][SWEPT_ACTOR] for r in runs if average_sweep_amplitudes(r) == amplitudes
         ]
     sweeps = {key: runs for key, runs in sweeps.items() if runs}
     curves: dict[str, dict[str, list[dict[str, float]]]] = {key: {"distance": [], "fall_rate": []} for key in sweeps}
