@@ -1,8 +1,8 @@
 # The improved CEM-TD3 (issue 14, "a CEM-RL whose gradient actors count"), in rl-zoo3's format:
 #   sb3-cem train --algo cem_td3 --env QuadrupedFlat-v0 --conf-file hyperparams/cem_td3_improved.yml
 # hyperparams/cem_td3.yml stays the CEM-RL reference. This file is that entry with the changes marked
-# [improved]; benchmarks/cem_ablation.py's configuration `learner_steps_h200_td3_updates_relu` is the same (a test checks it),
-# and benchmarks/README.md ("The learning issue's ablation") has the measurements behind each change:
+# [improved]; benchmarks/cem_ablation.py's configuration `learner_steps_h200_td3_updates_relu` is the same but for `deploy`
+# (a test checks it), and benchmarks/README.md ("What makes CEM-TD3 learn") has the measurements behind each change:
 #   - a persistent TD3 learner (ERL, Khadka & Tumer 2018) trained as the env steps come in, that joins every
 #     gradient generation's population and explores with its own policy for learner_steps env steps;
 #   - no gradient phase on the CEM samples (n_grad 0): the learner is the gradient actor;
