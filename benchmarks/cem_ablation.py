@@ -241,6 +241,11 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
         "cem_td3",
         {**H200_TD3_UPDATES_RELU, "temporal_smoothness_coef": 0.01, "spatial_smoothness_coef": 0.01},
     ),
+    # the improved preset with ERL's migration made for a distribution: when the learner's H-step fitness beats the
+    # CEM mean's (from the second gradient generation on, in the preset's runs), the mean moves onto the learner, so
+    # that the population searches around it and its rollouts are data near the learner's policy (with the H-step
+    # fitness the learner wins; with whole episodes it never did: learner_steps_pop5_migrate)
+    "learner_steps_h200_td3_updates_relu_migrate": ("cem_td3", {**H200_TD3_UPDATES_RELU, "learner_migration": True}),
     # SB3's TD3 with the learner's networks (tanh actor, layer-normalised leaky-ReLU critic): the control that
     # tells a network effect from the hybrid's
     "td3_ln": ("td3", {"policy": "SplitActivationMlpPolicy", "policy_kwargs": LAYER_NORM_NETS}),
