@@ -1,0 +1,55 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - buffer_size
+    - 120000
+  - - critic_target_update
+    - with_actor
+  - - damp
+    - 0.001
+  - - damp_limit
+    - 1.0e-05
+  - - deploy
+    - mean_or_latest_learner
+  - - elitism
+    - false
+  - - fitness_horizon
+    - 200
+  - - gamma
+    - 0.99
+  - - gradient_budget
+    - reference
+  - - learner_episodes
+    - 0
+  - - learner_migration
+    - true
+  - - learner_steps
+    - 10000
+  - - learner_updates
+    - online
+  - - learning_rate
+    - 0.001
+  - - learning_starts
+    - 10000
+  - - n_eval_episodes
+    - 1
+  - - n_grad
+    - 0
+  - - n_timesteps
+    - 1000000.0
+  - - policy
+    - MlpPolicy
+  - - policy_delay
+    - 2
+  - - policy_kwargs
+    - dict(net_arch=[400, 300])
+  - - pop_size
+    - 10
+  - - rl_learner
+    - true
+  - - sigma_init
+    - 0.001
+  - - tau
+    - 0.005
+  - - warmup
+    - random
